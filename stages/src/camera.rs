@@ -1,0 +1,222 @@
+//! The camera model of robocal-session/1 (the paper's equations 1–4, extended to OpenCV's
+//! model with k3 = 0), and its exact inverse.
+//!
+//! ```text
+//! p_c = R·p_w + t;  x_n = x_c / z_c,  y_n = y_c / z_c;  r² = x_n² + y_n²
+//! x_d = x_n·(1 + k1·r² + k2·r⁴) + 2·p1·x_n·y_n + p2·(r² + 2·x_n²)
+//! y_d = y_n·(1 + k1·r² + k2·r⁴) + p1·(r² + 2·y_n²) + 2·p2·x_n·y_n
+//! u = fu·x_d + u0,  v = fv·y_d + v0
+//! ```
+//!
+//! Pixel coordinates follow the crate convention: centre of the top-left pixel at (0, 0).
+
+use nalgebra::{Matrix2, Point3, Vector2, Vector3};
+
+use crate::{Error, Result};
+
+/// Focal lengths and principal point, in pixels. No skew.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    pub fu: f64,
+    pub fv: f64,
+    pub u0: f64,
+    pub v0: f64,
+}
+
+/// Radial (k1, k2) and tangential (p1, p2) distortion coefficients, dimensionless
+/// (they act on normalised coordinates).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Distortion {
+    pub k1: f64,
+    pub k2: f64,
+    pub p1: f64,
+    pub p2: f64,
+}
+
+/// A calibrated camera: intrinsics and distortion.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub intrinsics: Intrinsics,
+    pub distortion: Distortion,
+}
+
+/// Normalised coordinates are solved to this residual; the session format asks for 1e-9.
+const UNDISTORT_TOL: f64 = 1e-13;
+
+impl Distortion {
+    /// Applies the distortion to normalised coordinates.
+    pub fn distort(&self, n: Vector2<f64>) -> Vector2<f64> {
+        let (x, y) = (n.x, n.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2;
+        Vector2::new(
+            x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
+            y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
+        )
+    }
+
+    /// ∂(x_d, y_d)/∂(x_n, y_n).
+    pub fn jacobian(&self, n: Vector2<f64>) -> Matrix2<f64> {
+        let (x, y) = (n.x, n.y);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2;
+        // d(radial)/dx = (k1 + 2 k2 r²)·2x
+        let dr = self.k1 + 2.0 * self.k2 * r2;
+        let dxx = radial + x * dr * 2.0 * x + 2.0 * self.p1 * y + self.p2 * 6.0 * x;
+        let dxy = x * dr * 2.0 * y + 2.0 * self.p1 * x + self.p2 * 2.0 * y;
+        let dyx = y * dr * 2.0 * x + self.p1 * 2.0 * x + 2.0 * self.p2 * y;
+        let dyy = radial + y * dr * 2.0 * y + self.p1 * 6.0 * y + 2.0 * self.p2 * x;
+        Matrix2::new(dxx, dxy, dyx, dyy)
+    }
+
+    /// Inverts the distortion by Newton's method from `start` (use `d` itself when nothing
+    /// better is known). Fails where the model folds over (singular or orientation-reversing
+    /// Jacobian at the solution) or Newton does not converge.
+    pub fn undistort_from(&self, d: Vector2<f64>, start: Vector2<f64>) -> Result<Vector2<f64>> {
+        let fail = || Error::Undistort { x_d: d.x, y_d: d.y };
+        let mut n = start;
+        let mut res = self.distort(n) - d;
+        for _ in 0..60 {
+            if res.norm() < UNDISTORT_TOL {
+                return if self.jacobian(n).determinant() > 0.0 {
+                    Ok(n)
+                } else {
+                    Err(fail())
+                };
+            }
+            let j = self.jacobian(n);
+            let step = j.try_inverse().ok_or_else(fail)? * res;
+            // Damped Newton: halve the step until the residual decreases.
+            let mut lambda = 1.0;
+            loop {
+                let trial = n - step * lambda;
+                let trial_res = self.distort(trial) - d;
+                if trial_res.norm() < res.norm() || lambda < 1e-6 {
+                    n = trial;
+                    res = trial_res;
+                    break;
+                }
+                lambda *= 0.5;
+            }
+            if !n.x.is_finite() || !n.y.is_finite() {
+                return Err(fail());
+            }
+        }
+        if res.norm() < UNDISTORT_TOL * 10.0 && self.jacobian(n).determinant() > 0.0 {
+            Ok(n)
+        } else {
+            Err(fail())
+        }
+    }
+
+    /// Inverts the distortion: the normalised point whose image is `d`.
+    pub fn undistort(&self, d: Vector2<f64>) -> Result<Vector2<f64>> {
+        self.undistort_from(d, d)
+    }
+}
+
+impl Camera {
+    /// Pixel of a point in the camera frame, or `None` behind the camera (z ≤ 0).
+    pub fn project(&self, p_c: &Point3<f64>) -> Option<Vector2<f64>> {
+        if p_c.z <= 0.0 {
+            return None;
+        }
+        Some(self.normalised_to_pixel(Vector2::new(p_c.x / p_c.z, p_c.y / p_c.z)))
+    }
+
+    /// Pixel of an (undistorted) normalised point.
+    pub fn normalised_to_pixel(&self, n: Vector2<f64>) -> Vector2<f64> {
+        let d = self.distortion.distort(n);
+        let k = &self.intrinsics;
+        Vector2::new(k.fu * d.x + k.u0, k.fv * d.y + k.v0)
+    }
+
+    /// Distorted normalised coordinates of a pixel (the inverse of the linear part only).
+    pub fn pixel_to_distorted(&self, uv: Vector2<f64>) -> Vector2<f64> {
+        let k = &self.intrinsics;
+        Vector2::new((uv.x - k.u0) / k.fu, (uv.y - k.v0) / k.fv)
+    }
+
+    /// Undistorted normalised coordinates of a pixel.
+    pub fn pixel_to_normalised(&self, uv: Vector2<f64>) -> Result<Vector2<f64>> {
+        self.distortion.undistort(self.pixel_to_distorted(uv))
+    }
+
+    /// The viewing ray of a pixel in the camera frame, as `(x_n, y_n, 1)`.
+    pub fn ray(&self, uv: Vector2<f64>) -> Result<Vector3<f64>> {
+        let n = self.pixel_to_normalised(uv)?;
+        Ok(Vector3::new(n.x, n.y, 1.0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper() -> Camera {
+        Camera {
+            intrinsics: Intrinsics {
+                fu: 1271.65,
+                fv: 1322.52,
+                u0: 346.14,
+                v0: 262.60,
+            },
+            distortion: Distortion {
+                k1: -0.12,
+                k2: 0.03,
+                p1: 4e-4,
+                p2: -3e-4,
+            },
+        }
+    }
+
+    #[test]
+    fn undistort_inverts_distort_over_the_image() {
+        let cam = paper();
+        for v in (0..576).step_by(31) {
+            for u in (0..768).step_by(37) {
+                let uv = Vector2::new(u as f64, v as f64);
+                let n = cam
+                    .pixel_to_normalised(uv)
+                    .expect("paper model is invertible in the image");
+                let back = cam.normalised_to_pixel(n);
+                // 1e-9 px: the inverse is solved to 1e-13 in normalised units (× f ≈ 1.3e3).
+                assert!(
+                    (back - uv).norm() < 1e-9,
+                    "round trip error {} px at {uv:?}",
+                    (back - uv).norm()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn jacobian_matches_finite_differences() {
+        let dist = paper().distortion;
+        let n = Vector2::new(0.21, -0.17);
+        let j = dist.jacobian(n);
+        let h = 1e-6;
+        for k in 0..2 {
+            let mut dn = Vector2::zeros();
+            dn[k] = h;
+            let num = (dist.distort(n + dn) - dist.distort(n - dn)) / (2.0 * h);
+            // Central differences are exact to O(h²) ≈ 1e-12 here.
+            assert!(
+                (j.column(k) - num).norm() < 1e-9,
+                "column {k}: {:?} vs {num:?}",
+                j.column(k)
+            );
+        }
+    }
+
+    #[test]
+    fn fold_over_is_an_error() {
+        // k1 = -0.5: r_d = r(1 - 0.5 r²) peaks at r = 0.816 (r_d = 0.544); beyond it nothing maps.
+        let dist = Distortion {
+            k1: -0.5,
+            ..Default::default()
+        };
+        assert!(dist.undistort(Vector2::new(0.6, 0.0)).is_err());
+        assert!(dist.undistort(Vector2::new(0.3, 0.0)).is_ok());
+    }
+}

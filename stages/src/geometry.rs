@@ -1,0 +1,103 @@
+//! Rigid transforms between named frames.
+//!
+//! A transform is an [`Iso3`] (rotation + translation in mm) named `pose_<to>_<from>`; see the
+//! crate docs for the frames. Rotation vectors are axis × angle in radians.
+
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+
+/// A rigid transform T_to←from: `p_to = pose * p_from`, translation in millimetres.
+pub type Iso3 = Isometry3<f64>;
+
+/// Builds T from a rotation vector (radians) and a translation (mm).
+pub fn iso_from_rotvec(rotvec_rad: Vector3<f64>, t_mm: Vector3<f64>) -> Iso3 {
+    Iso3::from_parts(
+        Translation3::from(t_mm),
+        UnitQuaternion::from_scaled_axis(rotvec_rad),
+    )
+}
+
+/// The rotation vector (axis × angle, radians, angle in [0, π]) of a rotation.
+pub fn rotvec(rot: &UnitQuaternion<f64>) -> Vector3<f64> {
+    rot.scaled_axis()
+}
+
+/// The rotation from a unit quaternion given as (w, x, y, z); the caller has checked the norm.
+pub fn quat_wxyz(w: f64, x: f64, y: f64, z: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
+}
+
+/// A rotation by `angle_rad` about the x axis, as a transform.
+pub fn rot_x(angle_rad: f64) -> Iso3 {
+    Iso3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), angle_rad),
+    )
+}
+
+/// A rotation by `angle_rad` about the z axis, as a transform.
+pub fn rot_z(angle_rad: f64) -> Iso3 {
+    Iso3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle_rad),
+    )
+}
+
+/// A pure translation.
+pub fn translation(t_mm: Vector3<f64>) -> Iso3 {
+    Iso3::from_parts(Translation3::from(t_mm), UnitQuaternion::identity())
+}
+
+/// The rotation about `axis` (need not be unit, must be non-zero) by `angle_rad`.
+pub fn rotation_about(axis: Vector3<f64>, angle_rad: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis), angle_rad)
+}
+
+/// Angle (radians) and distance (mm) between two transforms: the rotation angle of
+/// `a⁻¹·b` and the distance between their translations.
+pub fn pose_difference(a: &Iso3, b: &Iso3) -> (f64, f64) {
+    let angle = a.rotation.angle_to(&b.rotation);
+    let dist = (a.translation.vector - b.translation.vector).norm();
+    (angle, dist)
+}
+
+/// The intersection parameter `s` of the ray `origin + s·dir` with the plane `n·p + d = 0`,
+/// or `None` if the ray is parallel to the plane.
+pub fn ray_plane(
+    origin: &Point3<f64>,
+    dir: &Vector3<f64>,
+    n: &Vector3<f64>,
+    d: f64,
+) -> Option<f64> {
+    let denom = n.dot(dir);
+    if denom.abs() < 1e-15 {
+        return None;
+    }
+    Some(-(n.dot(&origin.coords) + d) / denom)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotvec_round_trip() {
+        let rv = Vector3::new(-0.3087, 0.2362, 3.0369);
+        let t = Vector3::new(29.19, 5.37, 62.64);
+        let iso = iso_from_rotvec(rv, t);
+        // 1e-12 rad: double precision on a round trip through a quaternion.
+        assert!(
+            (rotvec(&iso.rotation) - rv).norm() < 1e-12,
+            "rotation vector round trip"
+        );
+        assert!((iso.translation.vector - t).norm() < 1e-12);
+    }
+
+    #[test]
+    fn ray_plane_hits_and_misses() {
+        let o = Point3::origin();
+        let n = Vector3::z();
+        let s = ray_plane(&o, &Vector3::new(0.0, 0.0, 2.0), &n, -10.0).expect("not parallel");
+        assert!((s - 5.0).abs() < 1e-15);
+        assert!(ray_plane(&o, &Vector3::x(), &n, -10.0).is_none());
+    }
+}
