@@ -392,8 +392,13 @@ fn check_reference(c: &mut Checker, n: &Node) -> Option<Reference> {
 /// in the session format's convention.
 pub fn read_robot_file(path: &Path) -> crate::Result<Robot> {
     let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path, e))?;
+    parse_robot(path, &text)
+}
+
+/// Parses the text of a robot description file; `path` names it in errors.
+pub fn parse_robot(path: &Path, text: &str) -> crate::Result<Robot> {
     let mut diags = Vec::new();
-    let robot = super::yaml::parse_file(path, &text, &mut diags).and_then(|root| {
+    let robot = super::yaml::parse_file(path, text, &mut diags).and_then(|root| {
         let mut c = Checker::new(path);
         let r = check_robot(&mut c, &root, "", true);
         diags.extend(c.diagnostics);

@@ -20,7 +20,7 @@ pub mod yaml;
 
 use std::path::{Path, PathBuf};
 
-pub use meta::{SESSION_FORMAT, read_robot_file, symmetry_problem};
+pub use meta::{SESSION_FORMAT, parse_robot, read_robot_file, symmetry_problem};
 pub use numbers::parse_decimal;
 pub use time::Timestamp;
 

@@ -1,0 +1,528 @@
+//! The renderer: board, stripe and scan images of a cell.
+//!
+//! Each pixel integrates the scene over its area: the pixel is split into S × S samples and
+//! every sample's viewing ray comes from the exact inverse of the distortion model (a Newton
+//! step from the interpolated inverse at the pixel centres, which converges to machine
+//! precision). Pixels far from any edge or stripe are uniform and take one sample. Then the
+//! optics blur the image (Gaussian defocus), speckle modulates the laser, Gaussian noise is
+//! added and the result is quantised to 8 or 16 bits.
+//!
+//! Intensities are grey levels on the 8-bit scale until [`quantise`].
+
+use nalgebra::{Point3, Vector2, Vector3};
+use rayon::prelude::*;
+use robocal_stages::camera::Camera;
+use robocal_stages::geometry::Iso3;
+use robocal_stages::session::Polarity;
+
+use crate::Result;
+use crate::preset::Cell;
+use crate::rng::Rng;
+
+/// Samples per pixel side at the edge of a circle (256 samples: coverage to 1/256 of a pixel).
+const EDGE_SAMPLES: usize = 16;
+/// Samples per pixel side across the laser stripe (smooth, so a few suffice).
+const STRIPE_SAMPLES: usize = 4;
+
+/// A float image, row-major, grey levels on the 8-bit scale.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f64>,
+}
+
+impl Frame {
+    pub fn at(&self, u: usize, v: usize) -> f64 {
+        self.data[v * self.width + u]
+    }
+}
+
+/// Undistorted normalised coordinates of every pixel centre, solved once per camera.
+pub struct RayLut {
+    camera: Camera,
+    width: usize,
+    height: usize,
+    rays: Vec<Vector2<f64>>,
+}
+
+impl RayLut {
+    pub fn new(camera: &Camera, width: u32, height: u32) -> Result<Self> {
+        let (w, h) = (width as usize, height as usize);
+        let rows: Vec<Result<Vec<Vector2<f64>>>> = (0..h)
+            .into_par_iter()
+            .map(|v| {
+                (0..w)
+                    .map(|u| Ok(camera.pixel_to_normalised(Vector2::new(u as f64, v as f64))?))
+                    .collect::<Result<Vec<_>>>()
+            })
+            .collect();
+        let mut rays = Vec::with_capacity(w * h);
+        for r in rows {
+            rays.extend(r?);
+        }
+        Ok(Self {
+            camera: *camera,
+            width: w,
+            height: h,
+            rays,
+        })
+    }
+
+    /// The exact normalised coordinates of any image point: bilinear interpolation of the
+    /// table as a start, then Newton on the distortion model.
+    pub fn at(&self, u: f64, v: f64) -> Vector2<f64> {
+        let iu = (u.floor().max(0.0) as usize).min(self.width - 2);
+        let iv = (v.floor().max(0.0) as usize).min(self.height - 2);
+        let (fu, fv) = (u - iu as f64, v - iv as f64);
+        let r = |a: usize, b: usize| self.rays[b * self.width + a];
+        let start = r(iu, iv) * ((1.0 - fu) * (1.0 - fv))
+            + r(iu + 1, iv) * (fu * (1.0 - fv))
+            + r(iu, iv + 1) * ((1.0 - fu) * fv)
+            + r(iu + 1, iv + 1) * (fu * fv);
+        let d = self.camera.pixel_to_distorted(Vector2::new(u, v));
+        let dist = &self.camera.distortion;
+        let mut n = start;
+        for _ in 0..2 {
+            let res = dist.distort(n) - d;
+            match dist.jacobian(n).try_inverse() {
+                Some(ji) => n -= ji * res,
+                None => break,
+            }
+        }
+        n
+    }
+
+    /// Normalised coordinates of a pixel centre.
+    pub fn centre(&self, u: usize, v: usize) -> Vector2<f64> {
+        self.rays[v * self.width + u]
+    }
+}
+
+/// The printed sheet extends this many pitches beyond the outer circle centres.
+pub const BOARD_MARGIN_PITCHES: f64 = 1.5;
+
+/// The printed board and the table around it, in world coordinates on z = 0.
+struct Print<'a> {
+    cell: &'a Cell,
+    margin_mm: f64,
+}
+
+impl Print<'_> {
+    /// Albedo at (x, y) on z = 0, and the distance (mm) to the nearest albedo edge.
+    fn albedo(&self, x: f64, y: f64) -> (f64, f64) {
+        let t = &self.cell.target;
+        let look = &self.cell.look;
+        let (w, h) = (
+            f64::from(t.cols - 1) * t.pitch_mm,
+            f64::from(t.rows - 1) * t.pitch_mm,
+        );
+        let m = self.margin_mm;
+        let border = (x + m).min(w + m - x).min(y + m).min(h + m - y);
+        if border < 0.0 {
+            return (look.table_albedo, -border);
+        }
+        let (ink, paper) = match t.polarity {
+            Polarity::DarkOnLight => (look.dark_albedo, look.light_albedo),
+            Polarity::LightOnDark => (look.light_albedo, look.dark_albedo),
+        };
+        let c = (x / t.pitch_mm).round().clamp(0.0, f64::from(t.cols - 1));
+        let r = (y / t.pitch_mm).round().clamp(0.0, f64::from(t.rows - 1));
+        let radius = t.circle_diameter_mm(r as u32, c as u32) / 2.0;
+        let d = ((x - c * t.pitch_mm).powi(2) + (y - r * t.pitch_mm).powi(2)).sqrt();
+        let edge = (d - radius).abs().min(border);
+        (if d < radius { ink } else { paper }, edge)
+    }
+}
+
+/// Relative illumination at a pixel (the gradient across the image).
+fn illumination(cell: &Cell, u: f64, v: f64) -> f64 {
+    let g = cell.look.gradient;
+    1.0 + g[0] * (u / f64::from(cell.width) - 0.5) + g[1] * (v / f64::from(cell.height) - 0.5)
+}
+
+/// Sample offsets within a pixel for S × S sampling.
+fn offsets(s: usize) -> impl Iterator<Item = (f64, f64)> {
+    (0..s * s).map(move |k| {
+        (
+            ((k % s) as f64 + 0.5) / s as f64 - 0.5,
+            ((k / s) as f64 + 0.5) / s as f64 - 0.5,
+        )
+    })
+}
+
+/// What one ray sees: the ambient grey level and the laser's grey level.
+type Shade = (f64, f64);
+
+/// Renders by calling `shade(n, illumination)` for the samples of each pixel; `samples_for`
+/// picks S from the pixel-centre ray. Returns (ambient + laser) and the laser alone.
+fn render_with<F, G>(cell: &Cell, lut: &RayLut, samples_for: G, shade: F) -> (Frame, Frame)
+where
+    F: Fn(Vector2<f64>) -> Shade + Sync,
+    G: Fn(Vector2<f64>) -> usize + Sync,
+{
+    let (w, h) = (cell.width as usize, cell.height as usize);
+    let rows: Vec<(Vec<f64>, Vec<f64>)> = (0..h)
+        .into_par_iter()
+        .map(|v| {
+            let mut amb = Vec::with_capacity(w);
+            let mut las = Vec::with_capacity(w);
+            for u in 0..w {
+                let s = samples_for(lut.centre(u, v));
+                let (mut a, mut l) = (0.0, 0.0);
+                if s <= 1 {
+                    (a, l) = shade(lut.centre(u, v));
+                } else {
+                    for (du, dv) in offsets(s) {
+                        let (sa, sl) = shade(lut.at(u as f64 + du, v as f64 + dv));
+                        a += sa;
+                        l += sl;
+                    }
+                    let k = (s * s) as f64;
+                    a /= k;
+                    l /= k;
+                }
+                let illum = illumination(cell, u as f64, v as f64);
+                amb.push(a * illum);
+                las.push(l);
+            }
+            (amb, las)
+        })
+        .collect();
+    let mut ambient = Vec::with_capacity(w * h);
+    let mut laser = Vec::with_capacity(w * h);
+    for (a, l) in rows {
+        ambient.extend(a);
+        laser.extend(l);
+    }
+    let total: Vec<f64> = ambient.iter().zip(&laser).map(|(a, l)| a + l).collect();
+    (
+        Frame {
+            width: w,
+            height: h,
+            data: total,
+        },
+        Frame {
+            width: w,
+            height: h,
+            data: laser,
+        },
+    )
+}
+
+/// The board plane seen from a pose: ray → world point on z = 0, and the pixel's footprint.
+struct BoardView<'a> {
+    cell: &'a Cell,
+    pose_cam_world: &'a Iso3,
+    centre_w: Vector3<f64>,
+    print: Print<'a>,
+}
+
+impl<'a> BoardView<'a> {
+    fn new(cell: &'a Cell, pose_cam_world: &'a Iso3) -> Self {
+        let centre_w = pose_cam_world.inverse().translation.vector;
+        Self {
+            cell,
+            pose_cam_world,
+            centre_w,
+            print: Print {
+                cell,
+                margin_mm: BOARD_MARGIN_PITCHES * cell.target.pitch_mm,
+            },
+        }
+    }
+
+    /// World point hit by the normalised ray `n`, its distance along the ray, and the cosine
+    /// of the viewing angle; `None` if the ray misses the plane.
+    fn hit(&self, n: Vector2<f64>) -> Option<(Vector3<f64>, f64, f64)> {
+        let dir_w = self.pose_cam_world.rotation.inverse() * Vector3::new(n.x, n.y, 1.0);
+        if dir_w.z <= 1e-9 {
+            return None;
+        }
+        let s = -self.centre_w.z / dir_w.z;
+        let p = self.centre_w + dir_w * s;
+        let len = dir_w.norm();
+        Some((p, s * len, dir_w.z / len))
+    }
+
+    /// Footprint of one pixel on the plane, mm (generous: it is used to find edge pixels).
+    fn footprint(&self, range_mm: f64, cos_view: f64) -> f64 {
+        let k = &self.cell.camera.intrinsics;
+        2.0 * range_mm / (k.fu.min(k.fv) * cos_view.max(0.2))
+    }
+}
+
+/// The board image (laser off), as float grey levels.
+pub fn board_image(cell: &Cell, lut: &RayLut, pose_cam_world: &Iso3) -> Frame {
+    let view = BoardView::new(cell, pose_cam_world);
+    let level = cell.look.board_level;
+    let (frame, _) = render_with(
+        cell,
+        lut,
+        |n| match view.hit(n) {
+            Some((p, range, cosv)) => {
+                let (_, edge) = view.print.albedo(p.x, p.y);
+                if edge < view.footprint(range, cosv) {
+                    EDGE_SAMPLES
+                } else {
+                    1
+                }
+            }
+            None => 1,
+        },
+        |n| match view.hit(n) {
+            Some((p, _, _)) => (level * view.print.albedo(p.x, p.y).0, 0.0),
+            None => (0.0, 0.0),
+        },
+    );
+    frame
+}
+
+/// Signed distance (mm) of a camera-frame point from the laser plane.
+fn plane_distance(cell: &Cell, p_c: &Vector3<f64>) -> f64 {
+    cell.laser_plane.normal.dot(p_c) + cell.laser_plane.d_mm
+}
+
+/// Where the laser projector sits: on the laser plane, on the camera's x axis (or y axis when
+/// the plane is nearly parallel to x), i.e. at the sensor's baseline.
+pub fn projector_position(cell: &Cell) -> Vector3<f64> {
+    let n = cell.laser_plane.normal;
+    let d = cell.laser_plane.d_mm;
+    if n.x.abs() >= n.y.abs() {
+        Vector3::new(-d / n.x, 0.0, 0.0)
+    } else {
+        Vector3::new(0.0, -d / n.y, 0.0)
+    }
+}
+
+/// Laser sheet intensity (before albedo) at a lit surface point: Gaussian across the sheet,
+/// times the cosine of incidence.
+fn sheet(
+    cell: &Cell,
+    p_c: &Vector3<f64>,
+    normal_c: &Vector3<f64>,
+    projector: &Vector3<f64>,
+) -> f64 {
+    let delta = plane_distance(cell, p_c);
+    let sigma = cell.look.sheet_sigma_mm;
+    if delta.abs() > 8.0 * sigma {
+        return 0.0;
+    }
+    let to_proj = (projector - p_c).normalize();
+    let cos_inc = normal_c.dot(&to_proj).max(0.0);
+    cell.look.laser_level * cos_inc * (-0.5 * (delta / sigma).powi(2)).exp()
+}
+
+/// The stripe image (laser on, same pose, dimmer ambient), before speckle: total and laser.
+pub fn stripe_image(cell: &Cell, lut: &RayLut, pose_cam_world: &Iso3) -> (Frame, Frame) {
+    let view = BoardView::new(cell, pose_cam_world);
+    let projector = projector_position(cell);
+    // Board normal in the camera frame, facing the camera (−z_w).
+    let normal_c = pose_cam_world.rotation * -Vector3::z();
+    let ambient = cell.look.board_level * cell.look.ambient_factor;
+    let sigma = cell.look.sheet_sigma_mm;
+    render_with(
+        cell,
+        lut,
+        |n| match view.hit(n) {
+            Some((p, range, cosv)) => {
+                let fp = view.footprint(range, cosv);
+                let (_, edge) = view.print.albedo(p.x, p.y);
+                let p_c = pose_cam_world * Point3::from(p);
+                let near_stripe = plane_distance(cell, &p_c.coords).abs() < 6.0 * sigma + 2.0 * fp;
+                if edge < fp {
+                    EDGE_SAMPLES
+                } else if near_stripe {
+                    STRIPE_SAMPLES
+                } else {
+                    1
+                }
+            }
+            None => 1,
+        },
+        |n| match view.hit(n) {
+            Some((p, _, _)) => {
+                let albedo = view.print.albedo(p.x, p.y).0;
+                let p_c = (pose_cam_world * Point3::from(p)).coords;
+                (
+                    ambient * albedo,
+                    albedo * sheet(cell, &p_c, &normal_c, &projector),
+                )
+            }
+            None => (0.0, 0.0),
+        },
+    )
+}
+
+/// First intersection parameter of the ray `o + t·dir` (t > 0) with a sphere.
+fn ray_sphere(o: &Vector3<f64>, dir: &Vector3<f64>, centre: &Vector3<f64>, r: f64) -> Option<f64> {
+    let oc = o - centre;
+    let a = dir.norm_squared();
+    let b = oc.dot(dir);
+    let c = oc.norm_squared() - r * r;
+    let disc = b * b - a * c;
+    if disc < 0.0 {
+        return None;
+    }
+    let sq = disc.sqrt();
+    let t1 = (-b - sq) / a;
+    let t2 = (-b + sq) / a;
+    if t1 > 1e-9 {
+        Some(t1)
+    } else if t2 > 1e-9 {
+        Some(t2)
+    } else {
+        None
+    }
+}
+
+/// A scan image: the laser sheet on the sphere and on the table, nearest surface per pixel,
+/// the sphere shadowing the table from the projector. Returns total and laser.
+pub fn scan_image(
+    cell: &Cell,
+    lut: &RayLut,
+    pose_cam_world: &Iso3,
+    sphere_centre_world: &Vector3<f64>,
+    radius_mm: f64,
+) -> (Frame, Frame) {
+    let view = BoardView::new(cell, pose_cam_world);
+    let projector = projector_position(cell);
+    let centre_c = (pose_cam_world * Point3::from(*sphere_centre_world)).coords;
+    let table_normal_c = pose_cam_world.rotation * -Vector3::z();
+    let ambient = cell.look.board_level * cell.look.ambient_factor;
+    let sigma = cell.look.sheet_sigma_mm;
+    let look = &cell.look;
+    // Nearest surface along the camera ray through `n`: point, normal, albedo, range.
+    let surface = |n: Vector2<f64>| -> Option<(Vector3<f64>, Vector3<f64>, f64, bool)> {
+        let dir = Vector3::new(n.x, n.y, 1.0);
+        let ts = ray_sphere(&Vector3::zeros(), &dir, &centre_c, radius_mm);
+        let tt = view
+            .hit(n)
+            .map(|(p, _, _)| (pose_cam_world * Point3::from(p)).coords.z);
+        match (ts, tt) {
+            (Some(ts), tt) if tt.is_none_or(|t| ts <= t) => {
+                let p = dir * ts;
+                Some((p, (p - centre_c) / radius_mm, look.sphere_albedo, true))
+            }
+            (_, Some(t)) => {
+                let p = dir * t;
+                let pw = pose_cam_world.inverse() * Point3::from(p);
+                Some((p, table_normal_c, view.print.albedo(pw.x, pw.y).0, false))
+            }
+            _ => None,
+        }
+    };
+    render_with(
+        cell,
+        lut,
+        |n| match surface(n) {
+            Some((p, _, _, _)) => {
+                let k = &cell.camera.intrinsics;
+                let fp = 2.0 * p.norm() / k.fu.min(k.fv) * 4.0;
+                // The sphere's silhouette and the stripe get several samples.
+                let dir = Vector3::new(n.x, n.y, 1.0).normalize();
+                let miss = (centre_c - dir * centre_c.dot(&dir)).norm();
+                if plane_distance(cell, &p).abs() < 6.0 * sigma + fp
+                    || (miss - radius_mm).abs() < fp
+                {
+                    STRIPE_SAMPLES
+                } else {
+                    1
+                }
+            }
+            None => 1,
+        },
+        |n| match surface(n) {
+            Some((p, normal, albedo, on_sphere)) => {
+                let lit = if on_sphere {
+                    normal.dot(&(projector - p)) > 0.0
+                } else {
+                    // Shadowed if the sphere blocks the segment projector → p.
+                    let seg = p - projector;
+                    ray_sphere(&projector, &seg, &centre_c, radius_mm)
+                        .is_none_or(|t| t >= 1.0 - 1e-9)
+                };
+                let laser = if lit {
+                    albedo * sheet(cell, &p, &normal, &projector)
+                } else {
+                    0.0
+                };
+                (ambient * albedo, laser)
+            }
+            None => (0.0, 0.0),
+        },
+    )
+}
+
+/// Speckle: multiplies the laser part of `total` by a per-pixel factor 1 + c·N(0, 1) (≥ 0).
+pub fn add_speckle(total: &mut Frame, laser: &Frame, contrast: f64, rng: &mut Rng) {
+    for (t, l) in total.data.iter_mut().zip(&laser.data) {
+        if *l > 0.0 {
+            let f = (1.0 + contrast * rng.normal()).max(0.0);
+            *t += l * (f - 1.0);
+        }
+    }
+}
+
+/// Gaussian defocus blur (separable, clamped borders).
+pub fn blur(frame: &Frame, sigma_px: f64) -> Frame {
+    if sigma_px <= 0.0 {
+        return frame.clone();
+    }
+    let radius = (3.5 * sigma_px).ceil() as isize;
+    let kernel: Vec<f64> = (-radius..=radius)
+        .map(|k| (-0.5 * (k as f64 / sigma_px).powi(2)).exp())
+        .collect();
+    let sum: f64 = kernel.iter().sum();
+    let kernel: Vec<f64> = kernel.iter().map(|k| k / sum).collect();
+    let (w, h) = (frame.width, frame.height);
+    let pass = |src: &[f64], horizontal: bool| -> Vec<f64> {
+        let rows: Vec<Vec<f64>> = (0..h)
+            .into_par_iter()
+            .map(|v| {
+                (0..w)
+                    .map(|u| {
+                        kernel
+                            .iter()
+                            .enumerate()
+                            .map(|(i, k)| {
+                                let off = i as isize - radius;
+                                let (uu, vv) = if horizontal {
+                                    ((u as isize + off).clamp(0, w as isize - 1) as usize, v)
+                                } else {
+                                    (u, (v as isize + off).clamp(0, h as isize - 1) as usize)
+                                };
+                                k * src[vv * w + uu]
+                            })
+                            .sum()
+                    })
+                    .collect()
+            })
+            .collect();
+        rows.concat()
+    };
+    let hpass = pass(&frame.data, true);
+    Frame {
+        width: w,
+        height: h,
+        data: pass(&hpass, false),
+    }
+}
+
+/// Adds Gaussian noise (grey levels on the output's own scale) and quantises to `bits` (8 or
+/// 16); 16-bit images are the 8-bit scale × 257.
+pub fn quantise(frame: &Frame, pixel_sigma: f64, bits: u8, rng: &mut Rng) -> Vec<u16> {
+    let (scale, max) = if bits == 16 {
+        (257.0, 65_535.0)
+    } else {
+        (1.0, 255.0)
+    };
+    frame
+        .data
+        .iter()
+        .map(|x| {
+            let noisy = x * scale + pixel_sigma * rng.normal();
+            noisy.round().clamp(0.0, max) as u16
+        })
+        .collect()
+}

@@ -1,0 +1,4 @@
+//! Integration tests of the simulator: one binary, a module per topic.
+
+mod geometry;
+mod sessions;

@@ -1,0 +1,32 @@
+//! Command-line interface: one module per subcommand.
+
+mod check;
+mod simulate;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// robocal — calibrates a robot-mounted laser-stripe sensor from recorded sessions.
+#[derive(Debug, Parser)]
+#[command(name = "robocal", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Simulate sessions (robocal-session/1 with truth.yaml): one from a preset, or a
+    /// multi-night archive from a scenario.
+    Simulate(simulate::Args),
+    /// Check session directories against robocal-session/1 and report every problem.
+    Check(check::Args),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Check(a) => check::run(a),
+    }
+}
