@@ -179,7 +179,7 @@ impl Cell {
                     Vector3::new(-42.0, 61.5, 88.0),
                 ),
                 robot_world: iso_from_rotvec(
-                    Vector3::new(std::f64::consts::PI, 0.0, 0.0) + Vector3::new(0.0, 0.0, 0.0),
+                    Vector3::new(std::f64::consts::PI, 0.0, 0.0),
                     Vector3::new(330.0, -140.0, -420.0),
                 ),
                 laser_plane: unit_plane(Vector3::new(0.8, 0.03, 0.6), -240.0),
@@ -211,7 +211,7 @@ impl Cell {
         }
     }
 
-    /// Radius of the reference sphere as it truly is (mm), given the certificate deviation.
+    /// Centre (world frame) of a sphere of `radius_mm` resting on the table at its place.
     pub fn sphere_center_world(&self, radius_mm: f64) -> Vector3<f64> {
         Vector3::new(
             self.sphere_world_xy_mm[0],

@@ -248,7 +248,8 @@ impl<'a> BoardView<'a> {
     /// Footprint of one pixel on the plane, mm (generous: it is used to find edge pixels).
     fn footprint(&self, range_mm: f64, cos_view: f64) -> f64 {
         let k = &self.cell.camera.intrinsics;
-        2.0 * range_mm / (k.fu.min(k.fv) * cos_view.max(0.2))
+        // One pixel's reach, ≥ the half-diagonal (0.71 px) for any in-image distortion.
+        range_mm / (k.fu.min(k.fv) * cos_view.max(0.2))
     }
 }
 
@@ -418,7 +419,7 @@ pub fn scan_image(
         |n| match surface(n) {
             Some((p, _, _, _)) => {
                 let k = &cell.camera.intrinsics;
-                let fp = 2.0 * p.norm() / k.fu.min(k.fv) * 4.0;
+                let fp = 1.5 * p.norm() / k.fu.min(k.fv);
                 // The sphere's silhouette and the stripe get several samples.
                 let dir = Vector3::new(n.x, n.y, 1.0).normalize();
                 let miss = (centre_c - dir * centre_c.dot(&dir)).norm();

@@ -131,9 +131,21 @@ pub fn calibration_views(cell: &Cell, n: usize, rng: &mut Rng) -> Result<Vec<Iso
     let mut views = Vec::with_capacity(n);
     for i in 0..n {
         let mut found = None;
-        for _attempt in 0..400 {
-            let tilt = (15.0 + 20.0 * ((i as f64 + rng.uniform()) / n as f64)).to_radians();
-            let azimuth = i as f64 * golden + rng.range(-0.3, 0.3);
+        for attempt in 0..1000 {
+            // First within this view's share of the tilt range and near its golden-angle
+            // azimuth; if that finds nothing, anywhere in 15–35° and all round.
+            let spread = attempt >= 300;
+            let tilt_frac = if spread {
+                rng.uniform()
+            } else {
+                (i as f64 + rng.uniform()) / n as f64
+            };
+            let tilt = (15.0 + 20.0 * tilt_frac).to_radians();
+            let azimuth = if spread {
+                rng.range(0.0, std::f64::consts::TAU)
+            } else {
+                i as f64 * golden + rng.range(-0.3, 0.3)
+            };
             let roll = rng.range(-0.6, 0.6)
                 + if i % 2 == 0 {
                     0.0

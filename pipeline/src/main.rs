@@ -1,11 +1,10 @@
-//! `robocal`: the command-line tool. A thin layer over the library crates:
-//! `robocal-stages` (geometry, session reader) and `robocal-datasets` (simulator).
-
-mod cli;
+//! `robocal`: the command-line tool, a thin layer over the library crates
+//! (`robocal-stages`: geometry and the session reader; `robocal-datasets`: the simulator).
 
 use std::process::ExitCode;
 
 use clap::Parser;
+use robocal::cli;
 
 fn main() -> ExitCode {
     let args = cli::Cli::parse();

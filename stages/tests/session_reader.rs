@@ -259,6 +259,13 @@ const CASES: &[Case] = &[
         expect: &["S/session.yaml:24:21: marker cell [7, 1] lies outside the 7 × 9 grid"],
     },
     Case {
+        name: "markers no larger than the circles",
+        yaml: Some(("    diameter_mm: 3.5\n", "    diameter_mm: 2.5\n")),
+        poses: None,
+        scan: None,
+        expect: &["S/session.yaml:25:18: `target.markers.diameter_mm` (2.5) must be larger than `target.diameter_mm` (2.5)"],
+    },
+    Case {
         name: "markers missing with a robot",
         yaml: Some((
             "  markers:\n    cells: [[0, 0], [0, 1], [1, 0]]\n    diameter_mm: 3.5\n",

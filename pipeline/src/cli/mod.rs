@@ -1,6 +1,7 @@
 //! Command-line interface: one module per subcommand.
 
 mod check;
+mod demo;
 mod simulate;
 
 use std::process::ExitCode;
@@ -20,6 +21,9 @@ pub enum Command {
     /// Simulate sessions (robocal-session/1 with truth.yaml): one from a preset, or a
     /// multi-night archive from a scenario.
     Simulate(simulate::Args),
+    /// Simulate the embedded demo archive (configs/scenarios/demo.yaml) if it is absent, and
+    /// check every session in it.
+    Demo(demo::Args),
     /// Check session directories against robocal-session/1 and report every problem.
     Check(check::Args),
 }
@@ -28,5 +32,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Check(a) => check::run(a),
+        Command::Demo(a) => demo::run(a),
     }
 }

@@ -211,14 +211,6 @@ fn check_target(c: &mut Checker, n: &Node, has_robot: bool) -> Option<Target> {
     let diameter = f
         .get("diameter_mm")
         .and_then(|d| c.positive(d, "target.diameter_mm"));
-    if let (Some(p), Some(d), Some(node)) = (pitch, diameter, f.get("diameter_mm"))
-        && d >= p
-    {
-        c.error(
-            node,
-            format!("`target.diameter_mm` ({d}) must be smaller than `target.pitch_mm` ({p})"),
-        );
-    }
     let polarity = f.get("polarity").and_then(|p| match c.string(p, "target.polarity")?.as_str() {
         "dark_on_light" => Some(Polarity::DarkOnLight),
         "light_on_dark" => Some(Polarity::LightOnDark),
@@ -228,7 +220,7 @@ fn check_target(c: &mut Checker, n: &Node, has_robot: bool) -> Option<Target> {
         }
     });
     let markers = match f.get("markers") {
-        Some(m) => Some(check_markers(c, m, rows?, cols?, pitch?, diameter?)?),
+        Some(m) => Some(check_markers(c, m, rows?, cols?, diameter?)?),
         None => {
             if has_robot {
                 c.error(
@@ -255,7 +247,6 @@ fn check_markers(
     n: &Node,
     rows: u32,
     cols: u32,
-    pitch: f64,
     diameter: f64,
 ) -> Option<Markers> {
     let f = c.fields(
@@ -267,12 +258,10 @@ fn check_markers(
     let md = f
         .get("diameter_mm")
         .and_then(|d| c.positive(d, "target.markers.diameter_mm"));
-    if let (Some(md), Some(node)) = (md, f.get("diameter_mm")) {
-        if md <= diameter {
-            c.error(node, format!("`target.markers.diameter_mm` ({md}) must be larger than `target.diameter_mm` ({diameter})"));
-        } else if md >= pitch {
-            c.error(node, format!("`target.markers.diameter_mm` ({md}) must be smaller than `target.pitch_mm` ({pitch})"));
-        }
+    if let (Some(md), Some(node)) = (md, f.get("diameter_mm"))
+        && md <= diameter
+    {
+        c.error(node, format!("`target.markers.diameter_mm` ({md}) must be larger than `target.diameter_mm` ({diameter})"));
     }
     let cells_node = f.get("cells")?;
     let items = c.seq(cells_node, "target.markers.cells")?;

@@ -1,0 +1,95 @@
+//! `robocal demo`: the main job on an embedded default. Until the pipeline exists this
+//! simulates the demo archive (a week of the `paper` cell, configs/scenarios/demo.yaml) when it
+//! is absent, and checks every session in it with the strict reader.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::Context;
+use robocal_datasets::scenario::Scenario;
+use robocal_stages::session::Session;
+
+/// The demo scenario, compiled in so the command works from any directory.
+const DEMO_SCENARIO: &str = include_str!("../../../configs/scenarios/demo.yaml");
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Where the demo archive lives (simulated there when absent).
+    #[arg(long, default_value = "demo")]
+    pub archive: PathBuf,
+}
+
+/// Every directory under `root` holding a session.yaml, sorted.
+pub fn find_sessions(root: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        let entries =
+            std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))?;
+        for e in entries {
+            let path = e
+                .with_context(|| format!("reading {}", dir.display()))?
+                .path();
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().starts_with('.'))
+                .unwrap_or(true);
+            if name {
+                continue; // hidden: temporary directories of an interrupted simulation
+            }
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.file_name().is_some_and(|n| n == "session.yaml") {
+                out.push(dir.clone());
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let scenario = Scenario::parse(Path::new("configs/scenarios/demo.yaml"), DEMO_SCENARIO)?;
+    let existing = if a.archive.exists() {
+        find_sessions(&a.archive)?
+    } else {
+        vec![]
+    };
+    if existing.len() < scenario.file.nights {
+        println!(
+            "simulating the demo archive ({} nights of the `{}` cell) into {} …",
+            scenario.file.nights,
+            scenario.file.preset,
+            a.archive.display()
+        );
+        scenario.write_archive(&a.archive)?;
+    }
+    let sessions = find_sessions(&a.archive)?;
+    let mut bad = 0;
+    for dir in &sessions {
+        match Session::read(dir) {
+            Ok(s) => println!(
+                "{}  {}  {} poses, {} scan frames",
+                s.meta.recorded_at.utc_date(),
+                s.meta.session_id,
+                s.poses.len(),
+                s.scan.as_ref().map_or(0, Vec::len)
+            ),
+            Err(e) => {
+                bad += 1;
+                eprintln!("{e}");
+            }
+        }
+    }
+    println!(
+        "{} sessions in {}, {} invalid",
+        sessions.len(),
+        a.archive.display(),
+        bad
+    );
+    Ok(if bad == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
