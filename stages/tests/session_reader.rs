@@ -263,7 +263,9 @@ const CASES: &[Case] = &[
         yaml: Some(("    diameter_mm: 3.5\n", "    diameter_mm: 2.5\n")),
         poses: None,
         scan: None,
-        expect: &["S/session.yaml:25:18: `target.markers.diameter_mm` (2.5) must be larger than `target.diameter_mm` (2.5)"],
+        expect: &[
+            "S/session.yaml:25:18: `target.markers.diameter_mm` (2.5) must be larger than `target.diameter_mm` (2.5)",
+        ],
     },
     Case {
         name: "markers missing with a robot",
