@@ -151,15 +151,21 @@ fn offsets(s: usize) -> impl Iterator<Item = (f64, f64)> {
     })
 }
 
-/// What one ray sees: the ambient grey level and the laser's grey level.
-type Shade = (f64, f64);
+/// What one ray sees: the ambient grey level, the laser's grey level, and how many samples
+/// per pixel side the pixel needs if this ray is its centre (1 where it is uniform).
+struct Sample {
+    ambient: f64,
+    laser: f64,
+    samples: usize,
+}
 
-/// Renders by calling `shade(n, illumination)` for the samples of each pixel; `samples_for`
-/// picks S from the pixel-centre ray. Returns (ambient + laser) and the laser alone.
-fn render_with<F, G>(cell: &Cell, lut: &RayLut, samples_for: G, shade: F) -> (Frame, Frame)
+/// Renders by calling `shade` on each pixel's centre ray; where that asks for S > 1 samples the
+/// pixel is re-shaded at S × S sub-pixel rays (their own `samples` are ignored). One closure
+/// does both, so a centre ray's surface is found once. Returns (ambient + laser) and the laser
+/// alone.
+fn render_with<F>(cell: &Cell, lut: &RayLut, shade: F) -> (Frame, Frame)
 where
-    F: Fn(Vector2<f64>) -> Shade + Sync,
-    G: Fn(Vector2<f64>) -> usize + Sync,
+    F: Fn(Vector2<f64>) -> Sample + Sync,
 {
     let (w, h) = (cell.width as usize, cell.height as usize);
     let rows: Vec<(Vec<f64>, Vec<f64>)> = (0..h)
@@ -168,15 +174,15 @@ where
             let mut amb = Vec::with_capacity(w);
             let mut las = Vec::with_capacity(w);
             for u in 0..w {
-                let s = samples_for(lut.centre(u, v));
-                let (mut a, mut l) = (0.0, 0.0);
-                if s <= 1 {
-                    (a, l) = shade(lut.centre(u, v));
-                } else {
+                let centre = shade(lut.centre(u, v));
+                let s = centre.samples;
+                let (mut a, mut l) = (centre.ambient, centre.laser);
+                if s > 1 {
+                    (a, l) = (0.0, 0.0);
                     for (du, dv) in offsets(s) {
-                        let (sa, sl) = shade(lut.at(u as f64 + du, v as f64 + dv));
-                        a += sa;
-                        l += sl;
+                        let sub = shade(lut.at(u as f64 + du, v as f64 + dv));
+                        a += sub.ambient;
+                        l += sub.laser;
                     }
                     let k = (s * s) as f64;
                     a /= k;
@@ -257,25 +263,26 @@ impl<'a> BoardView<'a> {
 pub fn board_image(cell: &Cell, lut: &RayLut, pose_cam_world: &Iso3) -> Frame {
     let view = BoardView::new(cell, pose_cam_world);
     let level = cell.look.board_level;
-    let (frame, _) = render_with(
-        cell,
-        lut,
-        |n| match view.hit(n) {
-            Some((p, range, cosv)) => {
-                let (_, edge) = view.print.albedo(p.x, p.y);
-                if edge < view.footprint(range, cosv) {
-                    EDGE_SAMPLES
-                } else {
-                    1
-                }
+    let (frame, _) = render_with(cell, lut, |n| match view.hit(n) {
+        Some((p, range, cosv)) => {
+            let (albedo, edge) = view.print.albedo(p.x, p.y);
+            let samples = if edge < view.footprint(range, cosv) {
+                EDGE_SAMPLES
+            } else {
+                1
+            };
+            Sample {
+                ambient: level * albedo,
+                laser: 0.0,
+                samples,
             }
-            None => 1,
+        }
+        None => Sample {
+            ambient: 0.0,
+            laser: 0.0,
+            samples: 1,
         },
-        |n| match view.hit(n) {
-            Some((p, _, _)) => (level * view.print.albedo(p.x, p.y).0, 0.0),
-            None => (0.0, 0.0),
-        },
-    );
+    });
     frame
 }
 
@@ -322,37 +329,31 @@ pub fn stripe_image(cell: &Cell, lut: &RayLut, pose_cam_world: &Iso3) -> (Frame,
     let normal_c = pose_cam_world.rotation * -Vector3::z();
     let ambient = cell.look.board_level * cell.look.ambient_factor;
     let sigma = cell.look.sheet_sigma_mm;
-    render_with(
-        cell,
-        lut,
-        |n| match view.hit(n) {
-            Some((p, range, cosv)) => {
-                let fp = view.footprint(range, cosv);
-                let (_, edge) = view.print.albedo(p.x, p.y);
-                let p_c = pose_cam_world * Point3::from(p);
-                let near_stripe = plane_distance(cell, &p_c.coords).abs() < 6.0 * sigma + 2.0 * fp;
-                if edge < fp {
-                    EDGE_SAMPLES
-                } else if near_stripe {
-                    STRIPE_SAMPLES
-                } else {
-                    1
-                }
+    render_with(cell, lut, |n| match view.hit(n) {
+        Some((p, range, cosv)) => {
+            let fp = view.footprint(range, cosv);
+            let (albedo, edge) = view.print.albedo(p.x, p.y);
+            let p_c = (pose_cam_world * Point3::from(p)).coords;
+            let near_stripe = plane_distance(cell, &p_c).abs() < 6.0 * sigma + 2.0 * fp;
+            let samples = if edge < fp {
+                EDGE_SAMPLES
+            } else if near_stripe {
+                STRIPE_SAMPLES
+            } else {
+                1
+            };
+            Sample {
+                ambient: ambient * albedo,
+                laser: albedo * sheet(cell, &p_c, &normal_c, &projector),
+                samples,
             }
-            None => 1,
+        }
+        None => Sample {
+            ambient: 0.0,
+            laser: 0.0,
+            samples: 1,
         },
-        |n| match view.hit(n) {
-            Some((p, _, _)) => {
-                let albedo = view.print.albedo(p.x, p.y).0;
-                let p_c = (pose_cam_world * Point3::from(p)).coords;
-                (
-                    ambient * albedo,
-                    albedo * sheet(cell, &p_c, &normal_c, &projector),
-                )
-            }
-            None => (0.0, 0.0),
-        },
-    )
+    })
 }
 
 /// First intersection parameter of the ray `o + t·dir` (t > 0) with a sphere.
@@ -413,46 +414,45 @@ pub fn scan_image(
             _ => None,
         }
     };
-    render_with(
-        cell,
-        lut,
-        |n| match surface(n) {
-            Some((p, _, _, _)) => {
-                let k = &cell.camera.intrinsics;
-                let fp = 1.5 * p.norm() / k.fu.min(k.fv);
-                // The sphere's silhouette and the stripe get several samples.
-                let dir = Vector3::new(n.x, n.y, 1.0).normalize();
-                let miss = (centre_c - dir * centre_c.dot(&dir)).norm();
-                if plane_distance(cell, &p).abs() < 6.0 * sigma + fp
-                    || (miss - radius_mm).abs() < fp
-                {
-                    STRIPE_SAMPLES
-                } else {
-                    1
-                }
+    let k = &cell.camera.intrinsics;
+    let f_px = k.fu.min(k.fv);
+    render_with(cell, lut, |n| match surface(n) {
+        Some((p, normal, albedo, on_sphere)) => {
+            // The sphere's silhouette and the stripe get several samples.
+            let fp = 1.5 * p.norm() / f_px;
+            let dir = Vector3::new(n.x, n.y, 1.0).normalize();
+            let miss = (centre_c - dir * centre_c.dot(&dir)).norm();
+            let samples = if plane_distance(cell, &p).abs() < 6.0 * sigma + fp
+                || (miss - radius_mm).abs() < fp
+            {
+                STRIPE_SAMPLES
+            } else {
+                1
+            };
+            let lit = if on_sphere {
+                normal.dot(&(projector - p)) > 0.0
+            } else {
+                // Shadowed if the sphere blocks the segment projector → p.
+                let seg = p - projector;
+                ray_sphere(&projector, &seg, &centre_c, radius_mm).is_none_or(|t| t >= 1.0 - 1e-9)
+            };
+            let laser = if lit {
+                albedo * sheet(cell, &p, &normal, &projector)
+            } else {
+                0.0
+            };
+            Sample {
+                ambient: ambient * albedo,
+                laser,
+                samples,
             }
-            None => 1,
+        }
+        None => Sample {
+            ambient: 0.0,
+            laser: 0.0,
+            samples: 1,
         },
-        |n| match surface(n) {
-            Some((p, normal, albedo, on_sphere)) => {
-                let lit = if on_sphere {
-                    normal.dot(&(projector - p)) > 0.0
-                } else {
-                    // Shadowed if the sphere blocks the segment projector → p.
-                    let seg = p - projector;
-                    ray_sphere(&projector, &seg, &centre_c, radius_mm)
-                        .is_none_or(|t| t >= 1.0 - 1e-9)
-                };
-                let laser = if lit {
-                    albedo * sheet(cell, &p, &normal, &projector)
-                } else {
-                    0.0
-                };
-                (ambient * albedo, laser)
-            }
-            None => (0.0, 0.0),
-        },
-    )
+    })
 }
 
 /// Speckle: multiplies the laser part of `total` by a per-pixel factor 1 + c·N(0, 1) (≥ 0).
