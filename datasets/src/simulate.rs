@@ -14,7 +14,7 @@ use robocal_stages::session::truth::{Noise, Sphere, Truth};
 use robocal_stages::session::write::{
     PoseRow, ScanRow, poses_csv, scan_csv, session_yaml, truth_yaml,
 };
-use robocal_stages::session::{Reference, Robot, RobotPose, SessionMeta, Timestamp};
+use robocal_stages::session::{Robot, RobotPose, SessionMeta, Timestamp};
 
 use crate::preset::Cell;
 use crate::render::{self, Frame, RayLut};
@@ -187,9 +187,7 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
             dh: (opts.variant == Variant::Joints).then_some(cell.chain),
         }),
         target: cell.target.clone(),
-        reference: scan.then(|| Reference {
-            ..cell.reference.clone()
-        }),
+        reference: scan.then(|| cell.reference.clone()),
     };
     let truth = Truth {
         camera: cell.camera,

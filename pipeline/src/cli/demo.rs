@@ -30,11 +30,10 @@ pub fn find_sessions(root: &Path) -> anyhow::Result<Vec<PathBuf>> {
             let path = e
                 .with_context(|| format!("reading {}", dir.display()))?
                 .path();
-            let name = path
+            let hidden = path
                 .file_name()
-                .map(|n| n.to_string_lossy().starts_with('.'))
-                .unwrap_or(true);
-            if name {
+                .is_none_or(|n| n.to_string_lossy().starts_with('.'));
+            if hidden {
                 continue; // hidden: temporary directories of an interrupted simulation
             }
             if path.is_dir() {

@@ -79,7 +79,8 @@ pub fn check(c: &mut Checker, root: &Node) -> Option<SessionMeta> {
         Some(n) => check_robot(c, n, "robot.", false).map(Some),
         None => Some(None),
     };
-    let has_robot = matches!(robot, Some(Some(_))) || f.get("robot").is_some();
+    // Markers are required whenever a `robot` block is written, valid or not.
+    let has_robot = f.get("robot").is_some();
     let target = f.get("target").and_then(|n| check_target(c, n, has_robot));
     let reference = match f.get("reference") {
         Some(n) => check_reference(c, n).map(Some),
