@@ -275,11 +275,60 @@ fn near_sphere_outline(
     miss(&Vector3::zeros()) < radius + 1.0 || miss(&projector) < radius + 1.0
 }
 
-/// Tolerance for scan points on the sphere. `paper` (the geometry): 0.005 mm. `wide`
-/// measures 0.020 mm, not understood yet (its sheet is 1.1 px thick at 400 mm, its ball
-/// 19 mm in radius): held at 0.025 mm so a regression still fails, and recorded as open.
-fn sphere_tol_mm(cell: &Cell) -> f64 {
-    if cell.preset == "paper" { 0.005 } else { 0.025 }
+/// The laser image divided by the cosine of incidence from the projector at each pixel's
+/// surface point (found here independently: exact ray, sphere, table), leaving the sheet's own
+/// Gaussian profile across its plane. On a curved surface lit obliquely that cosine changes
+/// across the stripe and drags its intensity peak off the sheet's centre by up to 0.02 mm
+/// (`wide`, incidence cosine 0.2–0.5): a real stripe-centre bias for the pipeline to model,
+/// not a fault of the geometry, so the geometry is checked without it.
+fn sheet_profile(
+    cell: &Cell,
+    laser: &Frame,
+    centre_c: &Vector3<f64>,
+    radius: f64,
+    table_n: &Vector3<f64>,
+    table_d: f64,
+) -> Frame {
+    let projector = render::projector_position(cell);
+    let mut data = laser.data.clone();
+    for v in 0..laser.height {
+        for u in 0..laser.width {
+            let i = v * laser.width + u;
+            if data[i] <= 0.0 {
+                continue;
+            }
+            let ray = cell
+                .camera
+                .ray(Vector2::new(u as f64, v as f64))
+                .expect("undistort");
+            let t_table = -table_d / table_n.dot(&ray);
+            // Nearest root of |s·ray − c|² = R².
+            let (a, b, c) = (
+                ray.norm_squared(),
+                ray.dot(centre_c),
+                centre_c.norm_squared() - radius * radius,
+            );
+            let disc = b * b - a * c;
+            let t_sphere = (disc >= 0.0)
+                .then(|| (b - disc.sqrt()) / a)
+                .filter(|t| *t > 0.0 && *t < t_table);
+            let (p, normal) = match t_sphere {
+                Some(t) => (ray * t, (ray * t - centre_c) / radius),
+                None => (ray * t_table, -table_n),
+            };
+            let cos_inc = normal.dot(&(projector - p).normalize());
+            data[i] = if cos_inc > 0.05 {
+                data[i] / cos_inc
+            } else {
+                0.0
+            };
+        }
+    }
+    Frame {
+        width: laser.width,
+        height: laser.height,
+        data,
+    }
 }
 
 #[test]
@@ -296,21 +345,23 @@ fn scan_pixels_triangulate_onto_the_sphere_and_the_table() {
             let centre_c = (pose * Point3::from(centre_w)).coords;
             let table_n = pose.rotation * Vector3::z();
             let table_d = -table_n.dot(&pose.translation.vector);
-            for uv in row_peaks(&laser) {
+            let sheet = sheet_profile(&cell, &laser, &centre_c, radius, &table_n, table_d);
+            for uv in row_peaks(&sheet) {
                 let p = triangulate(&cell, &cell.camera, uv);
                 let on_sphere = ((p - centre_c).norm() - radius).abs();
                 let on_table = (table_n.dot(&p) + table_d).abs();
-                // Keep points seen and lit at least 25° off grazing: nearer the outline or the
-                // shadow terminator the cosine factors skew the profile (a real stripe-centre
-                // bias, which the pipeline, not this geometry test, has to face).
+                // Keep points seen at least 30° and lit at least 25° off grazing: nearer the
+                // outline the foreshortened profile is warped too strongly for a 3-pixel peak
+                // fit, and nearer the shadow terminator it is cut off (real stripe-centre
+                // biases, which the pipeline, not this geometry test, has to face).
                 let normal = (p - centre_c).normalize();
                 let to_projector = (render::projector_position(&cell) - p).normalize();
                 let grazing =
-                    normal.dot(&(-p.normalize())) < 0.42 || normal.dot(&to_projector) < 0.42;
+                    normal.dot(&(-p.normalize())) < 0.5 || normal.dot(&to_projector) < 0.42;
                 if on_sphere < 0.5 && !grazing && on_table > 1.0 {
                     worst_sphere = worst_sphere.max(on_sphere);
                     assert!(
-                        on_sphere < sphere_tol_mm(&cell),
+                        on_sphere < 0.005,
                         "{} frame {k}: scan point {on_sphere:.5} mm off the sphere",
                         cell.preset
                     );
