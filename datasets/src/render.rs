@@ -70,7 +70,7 @@ impl RayLut {
     }
 
     /// The exact normalised coordinates of any image point: bilinear interpolation of the
-    /// table as a start, then Newton on the distortion model.
+    /// table as a start, then a Newton step on the distortion model.
     pub fn at(&self, u: f64, v: f64) -> Vector2<f64> {
         let iu = (u.floor().max(0.0) as usize).min(self.width - 2);
         let iv = (v.floor().max(0.0) as usize).min(self.height - 2);
@@ -82,15 +82,13 @@ impl RayLut {
             + r(iu + 1, iv + 1) * (fu * fv);
         let d = self.camera.pixel_to_distorted(Vector2::new(u, v));
         let dist = &self.camera.distortion;
-        let mut n = start;
-        for _ in 0..2 {
-            let res = dist.distort(n) - d;
-            match dist.jacobian(n).try_inverse() {
-                Some(ji) => n -= ji * res,
-                None => break,
-            }
+        // The bilinear start is within ~1e-8 (normalised) of the root, a pixel's spacing being
+        // ~1e-3 and the inverse smooth; Newton converges quadratically, so one step lands at
+        // ~1e-16: machine precision. (Checked against the exact inverse in the tests below.)
+        match dist.jacobian(start).try_inverse() {
+            Some(ji) => start - ji * (dist.distort(start) - d),
+            None => start,
         }
-        n
     }
 
     /// Normalised coordinates of a pixel centre.
@@ -526,4 +524,35 @@ pub fn quantise(frame: &Frame, pixel_sigma: f64, bits: u8, rng: &mut Rng) -> Vec
             noisy.round().clamp(0.0, max) as u16
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sub_pixel_rays_are_the_exact_inverse() {
+        for name in crate::preset::PRESETS {
+            let cell = Cell::preset(name).expect("preset");
+            let lut = RayLut::new(&cell.camera, cell.width, cell.height).expect("lut");
+            let (w, h) = (f64::from(cell.width), f64::from(cell.height));
+            let mut worst: f64 = 0.0;
+            for k in 0..2000 {
+                // A spread of sub-pixel points, corners included.
+                let u = (k as f64 * 0.618_034 % 1.0) * (w - 1.0);
+                let v = (k as f64 * 0.414_214 % 1.0) * (h - 1.0);
+                let exact = cell
+                    .camera
+                    .pixel_to_normalised(Vector2::new(u, v))
+                    .expect("invertible");
+                worst = worst.max((lut.at(u, v) - exact).norm());
+            }
+            // The reference is solved to a residual of 1e-13 normalised, so agreement is bounded
+            // by that; 1e-12 normalised is ~1e-9 px.
+            assert!(
+                worst < 1e-12,
+                "{name}: sub-pixel ray off the exact inverse by {worst:e}"
+            );
+        }
+    }
 }
