@@ -100,6 +100,12 @@ pub enum Error {
         "inverse kinematics did not reach the target flange pose: residual {position_mm:.3e} mm, {rotation_rad:.3e} rad"
     )]
     InverseKinematics { position_mm: f64, rotation_rad: f64 },
+    /// An image could not be decoded or does not match the session.
+    #[error("{}: {message}", path.display())]
+    Decode { path: PathBuf, message: String },
+    /// A stage's input cannot determine what it estimates.
+    #[error("{stage}: {reason}")]
+    Degenerate { stage: &'static str, reason: String },
 }
 
 impl Error {

@@ -28,9 +28,14 @@
 //! - [`session`]: reading (and writing) `robocal-session/1` sessions and simulator `truth.yaml`.
 
 pub mod camera;
+pub mod centroid_bias;
+pub mod decode;
 pub mod error;
+pub mod extrinsics;
 pub mod geometry;
+pub mod intrinsics;
 pub mod kinematics;
 pub mod session;
+pub mod solve;
 
 pub use error::{Diagnostic, Diagnostics, Error, Result};

@@ -1,0 +1,78 @@
+//! The perspective bias of circle centroids.
+//!
+//! A circle seen in perspective (and through lens distortion) images to a region whose centroid
+//! is not the image of the circle's centre: the near half of the circle is magnified more than
+//! the far half. On the paper's geometry the offset is 0.07–0.15 px, ten times the noise of a
+//! good centroid. The detector measures region centroids (the gravity method); the solvers
+//! predict them here, by projecting the circle's rim through the full camera model and taking
+//! the area centroid of the resulting polygon (Green's theorem), and compare like with like:
+//! `observed − offset` is an unbiased measurement of the projected centre.
+
+use nalgebra::{Point3, Vector2};
+
+use crate::camera::Camera;
+use crate::geometry::Iso3;
+
+/// Rim samples: the polygon's centroid differs from the curve's by O((2π/N)²·offset), far
+/// below 1e-4 px at this N.
+const RIM_SAMPLES: usize = 128;
+
+/// Centroid of the image of a disc minus the image of its centre, pixels. `None` if any rim
+/// point falls behind the camera.
+pub fn offset(
+    camera: &Camera,
+    pose_cam_world: &Iso3,
+    centre_mm: Vector2<f64>,
+    radius_mm: f64,
+) -> Option<Vector2<f64>> {
+    let centre = camera.project(&(pose_cam_world * Point3::new(centre_mm.x, centre_mm.y, 0.0)))?;
+    let mut rim = Vec::with_capacity(RIM_SAMPLES);
+    for k in 0..RIM_SAMPLES {
+        let a = std::f64::consts::TAU * k as f64 / RIM_SAMPLES as f64;
+        let w = centre_mm + Vector2::new(a.cos(), a.sin()) * radius_mm;
+        rim.push(camera.project(&(pose_cam_world * Point3::new(w.x, w.y, 0.0)))? - centre);
+    }
+    // Area centroid of the polygon (coordinates relative to the centre's image, for precision).
+    let (mut area2, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for k in 0..RIM_SAMPLES {
+        let p = rim[k];
+        let q = rim[(k + 1) % RIM_SAMPLES];
+        let cross = p.x * q.y - q.x * p.y;
+        area2 += cross;
+        cx += (p.x + q.x) * cross;
+        cy += (p.y + q.y) * cross;
+    }
+    if area2.abs() < 1e-300 {
+        return None;
+    }
+    Some(Vector2::new(cx, cy) / (3.0 * area2))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Distortion, Intrinsics};
+    use crate::geometry::iso_from_rotvec;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn fronto_parallel_circle_has_no_bias_and_tilted_has_some() {
+        let cam = Camera {
+            intrinsics: Intrinsics {
+                fu: 1200.0,
+                fv: 1200.0,
+                u0: 320.0,
+                v0: 240.0,
+            },
+            distortion: Distortion::default(),
+        };
+        let front = iso_from_rotvec(Vector3::zeros(), Vector3::new(0.0, 0.0, 100.0));
+        let o = offset(&cam, &front, Vector2::zeros(), 2.0).expect("in front");
+        // On the axis and fronto-parallel the image is a circle centred on the centre's image.
+        assert!(o.norm() < 1e-12, "{o:?}");
+        let tilted = iso_from_rotvec(Vector3::new(0.5, 0.0, 0.0), Vector3::new(0.0, 0.0, 100.0));
+        let o = offset(&cam, &tilted, Vector2::zeros(), 2.0).expect("in front");
+        // Order of magnitude of the paper's 0.07–0.15 px on a tilted board.
+        assert!(o.norm() > 0.01 && o.norm() < 1.0, "{o:?}");
+    }
+}

@@ -1,0 +1,204 @@
+//! Stage `decode`: an image file to a grey-level raster.
+//!
+//! PNG, TIFF and BMP, 8- or 16-bit, grey or RGB(A); RGB is converted by Rec. 601 luminance
+//! (0.299 R + 0.587 G + 0.114 B). JPEG is accepted with a warning: its compression moves edges.
+//! Grey levels stay on the image's own scale (0–255 or 0–65535), the scale the session's noise
+//! is stated in. The size must be `camera.width` × `camera.height` of session.yaml.
+
+use std::path::Path;
+
+use image::{DynamicImage, ImageFormat, ImageReader};
+
+use crate::{Error, Result};
+
+/// The largest image accepted, in pixels per side; larger files are refused before decoding.
+pub const MAX_SIDE_PX: u32 = 16_384;
+
+/// A grey-level raster, row-major; pixel (u, v) is `data[v·width + u]`, centre of the top-left
+/// pixel at (0, 0).
+#[derive(Debug, Clone)]
+pub struct Gray {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+    /// The full-scale grey level: 255 or 65535.
+    pub max_level: f32,
+}
+
+impl Gray {
+    /// Grey level at integer pixel (u, v); the caller keeps (u, v) inside the image.
+    #[inline]
+    pub fn at(&self, u: usize, v: usize) -> f32 {
+        self.data[v * self.width + u]
+    }
+
+    /// A raster of `width` × `height` from a function of (u, v).
+    pub fn from_fn(
+        width: usize,
+        height: usize,
+        max_level: f32,
+        f: impl Fn(usize, usize) -> f32,
+    ) -> Self {
+        let mut data = Vec::with_capacity(width * height);
+        for v in 0..height {
+            for u in 0..width {
+                data.push(f(u, v));
+            }
+        }
+        Self {
+            width,
+            height,
+            data,
+            max_level,
+        }
+    }
+}
+
+/// A decoded image and what the decoder noticed.
+#[derive(Debug, Clone)]
+pub struct Decoded {
+    pub image: Gray,
+    /// E.g. "JPEG compression moves edges"; empty for lossless files.
+    pub warnings: Vec<String>,
+}
+
+/// Parameters of `decode`.
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {
+    /// Refuse JPEG instead of warning.
+    #[serde(default)]
+    pub reject_jpeg: bool,
+}
+
+/// Reads one image and checks its size against session.yaml's `camera`.
+pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<Decoded> {
+    let fail = |message: String| Error::Decode {
+        path: path.to_path_buf(),
+        message,
+    };
+    let reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let format = reader.format();
+    let mut warnings = Vec::new();
+    match format {
+        Some(ImageFormat::Png | ImageFormat::Tiff | ImageFormat::Bmp) => {}
+        Some(ImageFormat::Jpeg) if params.reject_jpeg => {
+            return Err(fail(
+                "JPEG is refused by this configuration (decode.reject_jpeg)".into(),
+            ));
+        }
+        Some(ImageFormat::Jpeg) => {
+            warnings.push("JPEG: lossy compression moves edges; prefer PNG".to_string());
+        }
+        Some(f) => {
+            return Err(fail(format!(
+                "{f:?} images are not part of robocal-session/1"
+            )));
+        }
+        None => {
+            return Err(fail(
+                "not a PNG, TIFF, BMP or JPEG file (unrecognised signature)".into(),
+            ));
+        }
+    }
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| fail(format!("cannot read the image header: {e}")))?;
+    if w > MAX_SIDE_PX || h > MAX_SIDE_PX {
+        return Err(fail(format!(
+            "{w} × {h} pixels exceeds the {MAX_SIDE_PX}-pixel limit"
+        )));
+    }
+    if (w, h) != (width, height) {
+        return Err(fail(format!(
+            "the image is {w} × {h} pixels but session.yaml's camera is {width} × {height}"
+        )));
+    }
+    let mut reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE_PX);
+    limits.max_image_height = Some(MAX_SIDE_PX);
+    limits.max_alloc = Some(1 << 30);
+    reader.limits(limits);
+    let img = reader
+        .decode()
+        .map_err(|e| fail(format!("cannot decode: {e}")))?;
+    Ok(Decoded {
+        image: to_gray(img).map_err(fail)?,
+        warnings,
+    })
+}
+
+fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let luma = |r: f32, g: f32, b: f32| 0.299 * r + 0.587 * g + 0.114 * b;
+    let (data, max_level): (Vec<f32>, f32) = match img {
+        DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 255.0),
+        DynamicImage::ImageLumaA8(b) => (
+            b.into_raw()
+                .chunks_exact(2)
+                .map(|p| f32::from(p[0]))
+                .collect(),
+            255.0,
+        ),
+        DynamicImage::ImageLuma16(b) => {
+            (b.into_raw().into_iter().map(f32::from).collect(), 65535.0)
+        }
+        DynamicImage::ImageLumaA16(b) => (
+            b.into_raw()
+                .chunks_exact(2)
+                .map(|p| f32::from(p[0]))
+                .collect(),
+            65535.0,
+        ),
+        DynamicImage::ImageRgb8(b) => (
+            b.into_raw()
+                .chunks_exact(3)
+                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+            255.0,
+        ),
+        DynamicImage::ImageRgba8(b) => (
+            b.into_raw()
+                .chunks_exact(4)
+                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+            255.0,
+        ),
+        DynamicImage::ImageRgb16(b) => (
+            b.into_raw()
+                .chunks_exact(3)
+                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+            65535.0,
+        ),
+        DynamicImage::ImageRgba16(b) => (
+            b.into_raw()
+                .chunks_exact(4)
+                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .collect(),
+            65535.0,
+        ),
+        other => {
+            return Err(format!(
+                "unsupported pixel type {:?}: robocal-session/1 images are 8- or 16-bit grey or RGB",
+                other.color()
+            ));
+        }
+    };
+    if data.len() != w * h {
+        return Err("decoded pixel count does not match the header".into());
+    }
+    Ok(Gray {
+        width: w,
+        height: h,
+        data,
+        max_level,
+    })
+}

@@ -1,0 +1,300 @@
+//! Stage `intrinsics`: the camera from several views of the board.
+//!
+//! Zhang's closed form (PAMI 2000) from the views' homographies, with zero skew imposed as one
+//! more linear constraint (our model has no skew), then Levenberg–Marquardt over the camera
+//! (fu, fv, u0, v0 and the coefficients of the chosen distortion model) and every view's pose,
+//! on the reprojection error of the circle centres. Circle observations are region centroids;
+//! their perspective bias ([`crate::centroid_bias`]) is predicted from the current estimate and
+//! removed, and the problem solved again, until the correction settles.
+//!
+//! Covariance: `σ̂²·(JᵀJ)⁻¹` with σ̂² the a-posteriori variance of the residuals.
+
+use nalgebra::{DMatrix, Matrix3, Point3, Vector2};
+
+use crate::camera::{Camera, Distortion, Intrinsics};
+use crate::centroid_bias;
+use crate::extrinsics::{ViewObs, pose_from_homography};
+use crate::geometry::Iso3;
+use crate::solve::homography::{homography, null_vector};
+use crate::solve::lm::{self, Residuals};
+use crate::solve::params::{
+    CAMERA_LEN, DistortionModel, POSE_LEN, PoseParam, camera_fixed, camera_from, camera_params,
+};
+use crate::{Error, Result};
+
+/// Parameters of `intrinsics`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// Which distortion coefficients to estimate.
+    pub distortion: DistortionModel,
+    /// Correct the perspective bias of circle centroids.
+    pub centroid_bias: bool,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            distortion: DistortionModel::K1K2P1P2,
+            centroid_bias: true,
+        }
+    }
+}
+
+/// The estimated camera.
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    pub camera: Camera,
+    /// Standard deviations of `[fu, fv, u0, v0, k1, k2, p1, p2]`; 0 for fixed coefficients.
+    pub camera_sd: [f64; CAMERA_LEN],
+    /// `A_i = T_C←W` of every view, in input order.
+    pub poses: Vec<Iso3>,
+    /// Reprojection RMS of every view, pixels.
+    pub view_rms_px: Vec<f64>,
+    /// Reprojection RMS over all views, pixels.
+    pub rms_px: f64,
+    /// Corrected observations (centroid bias removed), per view.
+    pub corrected: Vec<Vec<Vector2<f64>>>,
+}
+
+fn degenerate(reason: impl Into<String>) -> Error {
+    Error::Degenerate {
+        stage: "intrinsics",
+        reason: reason.into(),
+    }
+}
+
+/// Zhang's closed form with zero skew: the camera matrix and each view's pose.
+pub fn closed_form(views: &[ViewObs]) -> Result<(Intrinsics, Vec<Iso3>)> {
+    if views.len() < 2 {
+        return Err(degenerate(format!(
+            "{} usable views; the closed form needs at least 2 (3 or more recommended)",
+            views.len()
+        )));
+    }
+    let hs: Vec<Matrix3<f64>> = views
+        .iter()
+        .map(|v| {
+            homography(&v.world_mm, &v.pixel).ok_or_else(|| {
+                degenerate(format!("pose {}: the board points are collinear", v.pose))
+            })
+        })
+        .collect::<Result<_>>()?;
+    // v_ij of Zhang's eq. (8), b = [B11, B12, B22, B13, B23, B33].
+    let vij = |h: &Matrix3<f64>, i: usize, j: usize| {
+        let (hi, hj) = (h.column(i), h.column(j));
+        [
+            hi[0] * hj[0],
+            hi[0] * hj[1] + hi[1] * hj[0],
+            hi[1] * hj[1],
+            hi[2] * hj[0] + hi[0] * hj[2],
+            hi[2] * hj[1] + hi[1] * hj[2],
+            hi[2] * hj[2],
+        ]
+    };
+    let mut a = DMatrix::zeros(2 * hs.len() + 1, 6);
+    let mut row = 0;
+    for h in &hs {
+        let v12 = vij(h, 0, 1);
+        let v11 = vij(h, 0, 0);
+        let v22 = vij(h, 1, 1);
+        for c in 0..6 {
+            a[(row, c)] = v12[c];
+            a[(row + 1, c)] = v11[c] - v22[c];
+        }
+        row += 2;
+    }
+    // Zero skew: B12 = 0, weighted like the other rows.
+    let w = (0..row).map(|r| a.row(r).norm()).sum::<f64>() / row as f64;
+    a[(row, 1)] = w;
+    let (b, ratio) = null_vector(&a);
+    if !(ratio < 0.2) {
+        return Err(degenerate(
+            "the views do not determine the camera (all board planes nearly parallel?)",
+        ));
+    }
+    let (b11, b12, b22, b13, b23, b33) = (b[0], b[1], b[2], b[3], b[4], b[5]);
+    let den = b11 * b22 - b12 * b12;
+    let v0 = (b12 * b13 - b11 * b23) / den;
+    let lambda = b33 - (b13 * b13 + v0 * (b12 * b13 - b11 * b23)) / b11;
+    let alpha = (lambda / b11).sqrt();
+    let beta = (lambda * b11 / den).sqrt();
+    let u0 = -b13 * alpha * alpha / lambda;
+    let k = Intrinsics {
+        fu: alpha,
+        fv: beta,
+        u0,
+        v0,
+    };
+    if ![alpha, beta, u0, v0].iter().all(|x| x.is_finite()) || alpha <= 0.0 || beta <= 0.0 {
+        return Err(degenerate(
+            "the closed form has no real solution (the views do not determine the camera)",
+        ));
+    }
+    let km = Matrix3::new(alpha, 0.0, u0, 0.0, beta, v0, 0.0, 0.0, 1.0);
+    let poses = hs
+        .iter()
+        .zip(views)
+        .map(|(h, v)| {
+            pose_from_homography(&km, h)
+                .ok_or_else(|| degenerate(format!("pose {}: singular homography", v.pose)))
+        })
+        .collect::<Result<_>>()?;
+    Ok((k, poses))
+}
+
+/// Bundle adjustment of the camera and every view's pose.
+struct Bundle<'a> {
+    views: &'a [ViewObs],
+    obs: &'a [Vec<Vector2<f64>>],
+    params: Vec<PoseParam>,
+    /// Block b → (view, point).
+    index: Vec<(usize, usize)>,
+    block_params: Vec<[usize; CAMERA_LEN + POSE_LEN]>,
+}
+
+impl Residuals for Bundle<'_> {
+    fn n_params(&self) -> usize {
+        CAMERA_LEN + POSE_LEN * self.views.len()
+    }
+    fn n_blocks(&self) -> usize {
+        self.index.len()
+    }
+    fn block_params(&self, b: usize) -> &[usize] {
+        &self.block_params[b]
+    }
+    fn block_len(&self, _b: usize) -> usize {
+        2
+    }
+    fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+        let (v, k) = self.index[b];
+        let cam = camera_from(&x[..CAMERA_LEN]);
+        let o = CAMERA_LEN + POSE_LEN * v;
+        let pose = self.params[v].pose(&x[o..o + POSE_LEN]);
+        let w = self.views[v].world_mm[k];
+        let q = cam
+            .project(&(pose * Point3::new(w.x, w.y, 0.0)))
+            .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+        let m = self.obs[v][k];
+        out[0] = q.x - m.x;
+        out[1] = q.y - m.y;
+    }
+    fn step(&self, j: usize, xj: f64) -> f64 {
+        // Distortion coefficients act on r² ≈ 0.1: a fixed small step.
+        if (4..CAMERA_LEN).contains(&j) {
+            1e-7
+        } else {
+            1e-6 * xj.abs().max(1.0)
+        }
+    }
+}
+
+/// Calibrates the camera from views of the board.
+pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
+    let (k0, poses0) = closed_form(views)?;
+    let mut camera = Camera {
+        intrinsics: k0,
+        distortion: Distortion::default(),
+    };
+    let mut poses = poses0;
+    let mut obs: Vec<Vec<Vector2<f64>>> = views.iter().map(|v| v.pixel.clone()).collect();
+    let mut index = Vec::new();
+    let mut block_params = Vec::new();
+    for (v, view) in views.iter().enumerate() {
+        for k in 0..view.world_mm.len() {
+            index.push((v, k));
+            let mut bp = [0usize; CAMERA_LEN + POSE_LEN];
+            for (i, slot) in bp.iter_mut().enumerate() {
+                *slot = if i < CAMERA_LEN {
+                    i
+                } else {
+                    CAMERA_LEN + POSE_LEN * v + (i - CAMERA_LEN)
+                };
+            }
+            block_params.push(bp);
+        }
+    }
+    let rounds = if params.centroid_bias { 4 } else { 1 };
+    let mut solution = None;
+    for round in 0..rounds {
+        if round > 0 {
+            // Remove the centroid bias predicted by the current estimate.
+            for (v, view) in views.iter().enumerate() {
+                for k in 0..view.world_mm.len() {
+                    let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
+                    if r > 0.0
+                        && let Some(d) =
+                            centroid_bias::offset(&camera, &poses[v], view.world_mm[k], r)
+                    {
+                        obs[v][k] = view.pixel[k] - d;
+                    }
+                }
+            }
+        }
+        let mut x0 = camera_params(&camera).to_vec();
+        let mut pp = Vec::new();
+        for p in &poses {
+            let (param, x) = PoseParam::new(p);
+            pp.push(param);
+            x0.extend_from_slice(&x);
+        }
+        let mut fixed = vec![false; x0.len()];
+        fixed[..CAMERA_LEN].copy_from_slice(&camera_fixed(params.distortion));
+        let problem = Bundle {
+            views,
+            obs: &obs,
+            params: pp,
+            index: index.clone(),
+            block_params: block_params.clone(),
+        };
+        let sol = lm::solve(&problem, &x0, &fixed, &lm::Options::default()).map_err(|e| {
+            degenerate(format!(
+                "the camera is not determined by these views ({e:?}); add views with more tilt"
+            ))
+        })?;
+        camera = camera_from(&sol.x[..CAMERA_LEN]);
+        poses = (0..views.len())
+            .map(|v| {
+                let o = CAMERA_LEN + POSE_LEN * v;
+                problem.params[v].pose(&sol.x[o..o + POSE_LEN])
+            })
+            .collect();
+        solution = Some((sol, problem.n_params()));
+        if views.iter().all(|v| v.radius_mm.is_empty()) {
+            break;
+        }
+    }
+    let (sol, n) = solution.ok_or_else(|| degenerate("no solve ran"))?;
+    let cov = sol
+        .covariance_unit(n)
+        .ok_or_else(|| degenerate("singular information matrix"))?;
+    let s2 = sol.variance_factor();
+    let mut camera_sd = [0.0; CAMERA_LEN];
+    for (j, sd) in camera_sd.iter_mut().enumerate() {
+        *sd = (cov[(j, j)] * s2).max(0.0).sqrt();
+    }
+    let mut view_rms_px = Vec::new();
+    let mut total = 0.0;
+    let mut count = 0usize;
+    for (v, view) in views.iter().enumerate() {
+        let mut s = 0.0;
+        for k in 0..view.world_mm.len() {
+            let w = view.world_mm[k];
+            let q = camera
+                .project(&(poses[v] * Point3::new(w.x, w.y, 0.0)))
+                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+            s += (q - obs[v][k]).norm_squared();
+        }
+        total += s;
+        count += view.world_mm.len();
+        view_rms_px.push((s / view.world_mm.len().max(1) as f64).sqrt());
+    }
+    Ok(Estimate {
+        camera,
+        camera_sd,
+        poses,
+        view_rms_px,
+        rms_px: (total / count.max(1) as f64).sqrt(),
+        corrected: obs,
+    })
+}

@@ -1,0 +1,340 @@
+//! Levenberg–Marquardt for sparse-in-structure least squares, with the covariance of the result.
+//!
+//! A problem is a set of residual blocks; each block reads a few entries of the parameter
+//! vector (its `params`) and writes a few residuals. The Jacobian is taken per block by central
+//! differences over that block's parameters only, so its cost grows with the number of
+//! observations, not with observations × parameters. Residuals are expected to be whitened
+//! (divided by their noise standard deviation) by the problem, so that `JᵀJ` is the Fisher
+//! information and its inverse the covariance at unit variance.
+
+use nalgebra::{DMatrix, DVector};
+
+/// A least-squares problem: `min Σ_b |r_b(x)|²`.
+pub trait Residuals {
+    /// Length of the parameter vector.
+    fn n_params(&self) -> usize;
+    /// Number of residual blocks.
+    fn n_blocks(&self) -> usize;
+    /// Indices of the parameters block `b` depends on (free or fixed).
+    fn block_params(&self, b: usize) -> &[usize];
+    /// Number of residuals of block `b`.
+    fn block_len(&self, b: usize) -> usize;
+    /// Writes the residuals of block `b` at `x` into `out` (length `block_len(b)`).
+    fn eval(&self, b: usize, x: &[f64], out: &mut [f64]);
+    /// Finite-difference step for parameter `j` at value `xj`.
+    fn step(&self, _j: usize, xj: f64) -> f64 {
+        1e-6 * xj.abs().max(1.0)
+    }
+}
+
+/// Options of the solver.
+#[derive(Debug, Clone, Copy)]
+pub struct Options {
+    pub max_iterations: usize,
+    /// Stop when the cost falls by less than this fraction in an accepted step.
+    pub cost_tol: f64,
+    /// Stop when every step is below this fraction of its parameter's magnitude (or of 1).
+    pub step_tol: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            max_iterations: 200,
+            cost_tol: 1e-14,
+            step_tol: 1e-13,
+        }
+    }
+}
+
+/// The result of a solve.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    pub x: Vec<f64>,
+    /// Σ r² at `x`.
+    pub cost: f64,
+    pub n_residuals: usize,
+    /// Number of free parameters.
+    pub n_free: usize,
+    pub iterations: usize,
+    /// `JᵀJ` over the free parameters at `x` (in the order of `free`).
+    pub information: DMatrix<f64>,
+    /// Indices of the free parameters.
+    pub free: Vec<usize>,
+}
+
+impl Solution {
+    /// σ̂² = cost / (n − p): the a-posteriori variance factor of whitened residuals.
+    pub fn variance_factor(&self) -> f64 {
+        let dof = self.n_residuals.saturating_sub(self.n_free);
+        if dof == 0 {
+            f64::NAN
+        } else {
+            self.cost / dof as f64
+        }
+    }
+
+    /// Covariance of the free parameters at unit variance, `(JᵀJ)⁻¹`, expanded to the full
+    /// parameter vector (fixed parameters have zero rows and columns). `None` if singular.
+    pub fn covariance_unit(&self, n_params: usize) -> Option<DMatrix<f64>> {
+        let inv = self.information.clone().cholesky()?.inverse();
+        let mut full = DMatrix::zeros(n_params, n_params);
+        for (a, &i) in self.free.iter().enumerate() {
+            for (b, &j) in self.free.iter().enumerate() {
+                full[(i, j)] = inv[(a, b)];
+            }
+        }
+        Some(full)
+    }
+}
+
+/// Why a solve failed.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Failure {
+    /// A residual was NaN or infinite at the start.
+    NotFinite,
+    /// The normal equations are singular even with damping: some parameter is not determined.
+    Singular,
+}
+
+/// Total cost at x.
+pub fn cost(problem: &impl Residuals, x: &[f64]) -> f64 {
+    let mut buf = Vec::new();
+    let mut c = 0.0;
+    for b in 0..problem.n_blocks() {
+        buf.resize(problem.block_len(b), 0.0);
+        problem.eval(b, x, &mut buf);
+        c += buf.iter().map(|r| r * r).sum::<f64>();
+    }
+    c
+}
+
+/// Gradient-side quantities at x: `JᵀJ`, `Jᵀr`, cost. `slot[j]` maps a parameter to its free
+/// position or `usize::MAX` if fixed.
+fn linearise(
+    problem: &impl Residuals,
+    x: &[f64],
+    slot: &[usize],
+    nf: usize,
+) -> (DMatrix<f64>, DVector<f64>, f64) {
+    let mut jtj = DMatrix::zeros(nf, nf);
+    let mut jtr = DVector::zeros(nf);
+    let mut total = 0.0;
+    let mut xw = x.to_vec();
+    let mut r0 = Vec::new();
+    let mut rp = Vec::new();
+    let mut rm = Vec::new();
+    let mut jac: Vec<Vec<f64>> = Vec::new();
+    let mut cols: Vec<usize> = Vec::new();
+    for b in 0..problem.n_blocks() {
+        let m = problem.block_len(b);
+        r0.resize(m, 0.0);
+        rp.resize(m, 0.0);
+        rm.resize(m, 0.0);
+        problem.eval(b, x, &mut r0);
+        total += r0.iter().map(|r| r * r).sum::<f64>();
+        jac.clear();
+        cols.clear();
+        for &j in problem.block_params(b) {
+            if slot[j] == usize::MAX {
+                continue;
+            }
+            let h = problem.step(j, x[j]);
+            xw[j] = x[j] + h;
+            problem.eval(b, &xw, &mut rp);
+            xw[j] = x[j] - h;
+            problem.eval(b, &xw, &mut rm);
+            xw[j] = x[j];
+            jac.push((0..m).map(|k| (rp[k] - rm[k]) / (2.0 * h)).collect());
+            cols.push(slot[j]);
+        }
+        for (a, ja) in jac.iter().enumerate() {
+            let ia = cols[a];
+            jtr[ia] += ja.iter().zip(&r0).map(|(p, q)| p * q).sum::<f64>();
+            for (c, jc) in jac.iter().enumerate().skip(a) {
+                let ic = cols[c];
+                let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
+                jtj[(ia, ic)] += s;
+                if a != c {
+                    jtj[(ic, ia)] += s;
+                }
+            }
+        }
+    }
+    (jtj, jtr, total)
+}
+
+/// True when `JᵀJ`, scaled to unit diagonal, has a condition number above 1e12: some
+/// combination of parameters is not determined by the data.
+pub fn is_singular(jtj: &DMatrix<f64>) -> bool {
+    let n = jtj.nrows();
+    if n == 0 {
+        return false;
+    }
+    let d: Vec<f64> = (0..n).map(|k| jtj[(k, k)]).collect();
+    if d.iter().any(|&v| !(v > 0.0) || !v.is_finite()) {
+        return true;
+    }
+    let scaled = DMatrix::from_fn(n, n, |i, j| jtj[(i, j)] / (d[i] * d[j]).sqrt());
+    let eig = scaled.symmetric_eigenvalues();
+    let max = eig.max();
+    let min = eig.min();
+    !(min > 1e-12 * max)
+}
+
+/// Minimises the problem from `x0`; parameters with `fixed[j]` stay at their start value.
+pub fn solve(
+    problem: &impl Residuals,
+    x0: &[f64],
+    fixed: &[bool],
+    opts: &Options,
+) -> Result<Solution, Failure> {
+    let n = problem.n_params();
+    let mut slot = vec![usize::MAX; n];
+    let mut free = Vec::new();
+    for j in 0..n {
+        if !fixed.get(j).copied().unwrap_or(false) {
+            slot[j] = free.len();
+            free.push(j);
+        }
+    }
+    let nf = free.len();
+    let n_residuals: usize = (0..problem.n_blocks()).map(|b| problem.block_len(b)).sum();
+    let mut x = x0.to_vec();
+    let (mut jtj, mut jtr, mut c) = linearise(problem, &x, &slot, nf);
+    if !c.is_finite() {
+        return Err(Failure::NotFinite);
+    }
+    let mut lambda = 1e-4;
+    let mut iterations = 0;
+    while iterations < opts.max_iterations {
+        iterations += 1;
+        if c == 0.0 {
+            break;
+        }
+        let mut accepted = false;
+        let mut converged = false;
+        for _ in 0..30 {
+            let mut a = jtj.clone();
+            for k in 0..nf {
+                let d = jtj[(k, k)].max(1e-12 * (1.0 + jtj[(k, k)]));
+                a[(k, k)] += lambda * d.max(1e-30);
+            }
+            let Some(chol) = a.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let delta = chol.solve(&(-&jtr));
+            let mut trial = x.clone();
+            for (k, &j) in free.iter().enumerate() {
+                trial[j] += delta[k];
+            }
+            let ct = cost(problem, &trial);
+            if ct.is_finite() && ct <= c {
+                let small = free
+                    .iter()
+                    .enumerate()
+                    .all(|(k, &j)| delta[k].abs() <= opts.step_tol * x[j].abs().max(1.0));
+                let rel = (c - ct) / c.max(1e-300);
+                x = trial;
+                (jtj, jtr, c) = linearise(problem, &x, &slot, nf);
+                lambda = (lambda / 10.0).max(1e-12);
+                accepted = true;
+                converged = small || rel < opts.cost_tol;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !accepted || converged {
+            break;
+        }
+    }
+    if is_singular(&jtj) {
+        return Err(Failure::Singular);
+    }
+    Ok(Solution {
+        x,
+        cost: c,
+        n_residuals,
+        n_free: nf,
+        iterations,
+        information: jtj,
+        free,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fit y = a·exp(b·t) to exact samples.
+    struct Exp {
+        t: Vec<f64>,
+        y: Vec<f64>,
+        params: [usize; 2],
+    }
+
+    impl Residuals for Exp {
+        fn n_params(&self) -> usize {
+            2
+        }
+        fn n_blocks(&self) -> usize {
+            self.t.len()
+        }
+        fn block_params(&self, _b: usize) -> &[usize] {
+            &self.params
+        }
+        fn block_len(&self, _b: usize) -> usize {
+            1
+        }
+        fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+            out[0] = x[0] * (x[1] * self.t[b]).exp() - self.y[b];
+        }
+    }
+
+    #[test]
+    fn exact_exponential_fit() {
+        let t: Vec<f64> = (0..20).map(|k| k as f64 * 0.1).collect();
+        let y = t.iter().map(|t| 2.5 * (-1.3 * t).exp()).collect();
+        let p = Exp {
+            t,
+            y,
+            params: [0, 1],
+        };
+        let s = solve(&p, &[1.0, 0.0], &[false, false], &Options::default()).expect("solves");
+        // Exact data: the optimum is the truth to double precision.
+        assert!(
+            (s.x[0] - 2.5).abs() < 1e-10 && (s.x[1] + 1.3).abs() < 1e-10,
+            "{:?}",
+            s.x
+        );
+        let fixed = solve(&p, &[2.5, 0.0], &[true, false], &Options::default()).expect("solves");
+        assert_eq!(fixed.x[0], 2.5);
+        assert!((fixed.x[1] + 1.3).abs() < 1e-10);
+    }
+
+    #[test]
+    fn undetermined_parameter_is_singular() {
+        // y = (a + b)·t: only a + b is determined.
+        struct Sum;
+        impl Residuals for Sum {
+            fn n_params(&self) -> usize {
+                2
+            }
+            fn n_blocks(&self) -> usize {
+                5
+            }
+            fn block_params(&self, _b: usize) -> &[usize] {
+                &[0, 1]
+            }
+            fn block_len(&self, _b: usize) -> usize {
+                1
+            }
+            fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+                out[0] = (x[0] + x[1]) * b as f64 - 3.0 * b as f64;
+            }
+        }
+        let r = solve(&Sum, &[0.0, 0.0], &[false, false], &Options::default());
+        assert_eq!(r.err(), Some(Failure::Singular));
+    }
+}
