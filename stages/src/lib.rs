@@ -27,13 +27,17 @@
 //! - [`kinematics`]: the standard Denavit–Hartenberg chain, forward and numerical inverse kinematics.
 //! - [`session`]: reading (and writing) `robocal-session/1` sessions and simulator `truth.yaml`.
 
+pub mod calibrate;
 pub mod camera;
 pub mod centroid_bias;
+pub mod circles;
 pub mod decode;
 pub mod error;
 pub mod extrinsics;
 pub mod geometry;
+pub mod handeye;
 pub mod intrinsics;
+pub mod joint_refine;
 pub mod kinematics;
 pub mod session;
 pub mod solve;

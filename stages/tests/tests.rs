@@ -1,4 +1,5 @@
 //! Integration tests of robocal-stages: one binary, a module per topic.
 
+mod rct;
 mod session_reader;
 mod zhang;

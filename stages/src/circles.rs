@@ -1,0 +1,569 @@
+//! Stage `circles`: the circle grid in a board image, labelled and measured.
+//!
+//! 1. **Blobs.** An adaptive threshold (the local mean over a window of 1/8 of the image,
+//!    from an integral image) splits circles from the board; connected components (8-neighbour)
+//!    whose second moments describe a filled ellipse are kept. Clutter — text, texture, the
+//!    scene around the board — mostly fails that test, and what passes is sorted out by the grid.
+//! 2. **Grid.** From a seed blob, its nearest neighbours (kiddo k-d tree) give two lattice
+//!    steps; the lattice grows cell by cell, each step predicted from the neighbour's own step,
+//!    so it follows perspective. A seed whose lattice is exactly `rows × cols` wins.
+//! 3. **Labels.** The lattice is oriented as the image (images are never mirrored), which leaves
+//!    four rotations; the markers (larger circles, found by their area relative to the local
+//!    scale of the lattice homography) pick the one that matches session.yaml. None or several
+//!    matching rotations reject the view, with the reason.
+//! 4. **Centroids.** The gravity method of the paper: the centroid of the blob's contrast
+//!    `1 − I/b(u, v)` over the blob's ellipse dilated by the blur margin, with the background
+//!    `b` a plane fitted to a ring around it, so an illumination gradient does not pull it.
+//!    The perspective bias of centroids is removed later, by the solvers
+//!    ([`crate::centroid_bias`]), which know the pose.
+
+use std::collections::{HashMap, VecDeque};
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
+
+use crate::decode::Gray;
+use crate::session::{Polarity, Target};
+use crate::solve::homography::{apply, homography};
+
+/// Parameters of `circles`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// Minimum blob area, pixels.
+    pub min_area_px: usize,
+    /// Contrast a pixel needs to belong to a circle, as a fraction of the image's grey range.
+    pub threshold: f64,
+    /// How far beyond a blob's edge the centroid window reaches (the blur), pixels.
+    pub window_margin_px: f64,
+    /// Seeds tried before the view is given up.
+    pub max_seeds: usize,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            min_area_px: 12,
+            threshold: 0.2,
+            window_margin_px: 3.0,
+            max_seeds: 200,
+        }
+    }
+}
+
+/// One labelled circle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Circle {
+    pub row: u32,
+    pub col: u32,
+    /// Gravity centroid, pixels (not yet corrected for perspective bias).
+    pub pixel: Vector2<f64>,
+    pub area_px: f64,
+}
+
+/// A blob: a candidate circle.
+#[derive(Debug, Clone)]
+struct Blob {
+    centroid: Vector2<f64>,
+    area: f64,
+    /// Second central moments (pixels²).
+    cov: Matrix2<f64>,
+    /// Touches the image border: usable to label the grid, never measured.
+    clipped: bool,
+}
+
+/// Detects and labels the grid. `Err` carries the reason the view is rejected.
+pub fn detect(
+    image: &Gray,
+    target: &Target,
+    params: &Params,
+) -> std::result::Result<Vec<Circle>, String> {
+    let ink = ink(image, target.polarity);
+    let blobs = blobs(&ink, image.width, image.height, params);
+    if blobs.len() < (target.rows * target.cols) as usize {
+        return Err(format!(
+            "found {} circle-like blobs, fewer than the {} × {} grid",
+            blobs.len(),
+            target.rows,
+            target.cols
+        ));
+    }
+    let lattice = find_lattice(&blobs, target, params)?;
+    let labelled = label(&blobs, &lattice, target)?;
+    let mut out = Vec::with_capacity(labelled.len());
+    let level = Level {
+        polarity: target.polarity,
+        max: f64::from(image.max_level),
+    };
+    for (row, col, b) in labelled {
+        // A circle cut by the image border, or too close to it for its window, labels the
+        // grid but is not measured.
+        if blobs[b].clipped {
+            continue;
+        }
+        let Some(pixel) =
+            gravity_centroid(&ink, image.width, image.height, &blobs[b], level, params)
+        else {
+            continue;
+        };
+        out.push(Circle {
+            row,
+            col,
+            pixel,
+            area_px: blobs[b].area,
+        });
+    }
+    out.sort_by_key(|c| (c.row, c.col));
+    if out.len() < 4 {
+        return Err(format!(
+            "only {} circles of the grid can be measured away from the image border",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
+
+/// The image turned so that circles are bright ("ink" ≥ 0 on them), as f64.
+fn ink(image: &Gray, polarity: Polarity) -> Vec<f64> {
+    match polarity {
+        Polarity::DarkOnLight => image
+            .data
+            .iter()
+            .map(|&g| f64::from(image.max_level - g))
+            .collect(),
+        Polarity::LightOnDark => image.data.iter().map(|&g| f64::from(g)).collect(),
+    }
+}
+
+fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
+    // Integral image for the local mean.
+    let mut integral = vec![0.0f64; (w + 1) * (h + 1)];
+    for v in 0..h {
+        let mut row = 0.0;
+        for u in 0..w {
+            row += ink[v * w + u];
+            integral[(v + 1) * (w + 1) + u + 1] = integral[v * (w + 1) + u + 1] + row;
+        }
+    }
+    let mut sorted: Vec<f64> = ink.iter().step_by(7).copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    let pct = |p: f64| sorted[((sorted.len() - 1) as f64 * p) as usize];
+    let tau = params.threshold * (pct(0.99) - pct(0.01)).max(1e-9);
+    let half = (w.min(h) / 16).max(8);
+    let mut fg = vec![false; w * h];
+    for v in 0..h {
+        let (v0, v1) = (v.saturating_sub(half), (v + half + 1).min(h));
+        for u in 0..w {
+            let (u0, u1) = (u.saturating_sub(half), (u + half + 1).min(w));
+            let s = integral[v1 * (w + 1) + u1]
+                - integral[v0 * (w + 1) + u1]
+                - integral[v1 * (w + 1) + u0]
+                + integral[v0 * (w + 1) + u0];
+            let mean = s / ((v1 - v0) * (u1 - u0)) as f64;
+            fg[v * w + u] = ink[v * w + u] - mean > tau;
+        }
+    }
+    // Connected components, 8-neighbour.
+    let mut seen = vec![false; w * h];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    let max_area = w * h / 20;
+    for start in 0..w * h {
+        if !fg[start] || seen[start] {
+            continue;
+        }
+        seen[start] = true;
+        stack.push(start);
+        let (mut n, mut su, mut sv, mut suu, mut suv, mut svv) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut border = false;
+        while let Some(p) = stack.pop() {
+            let (u, v) = (p % w, p / w);
+            n += 1;
+            let (fu, fv) = (u as f64, v as f64);
+            su += fu;
+            sv += fv;
+            suu += fu * fu;
+            suv += fu * fv;
+            svv += fv * fv;
+            if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
+                border = true;
+            }
+            for dv in -1i64..=1 {
+                for du in -1i64..=1 {
+                    let (nu, nv) = (u as i64 + du, v as i64 + dv);
+                    if nu < 0 || nv < 0 || nu >= w as i64 || nv >= h as i64 {
+                        continue;
+                    }
+                    let q = nv as usize * w + nu as usize;
+                    if fg[q] && !seen[q] {
+                        seen[q] = true;
+                        stack.push(q);
+                    }
+                }
+            }
+        }
+        if n < params.min_area_px || n > max_area {
+            continue;
+        }
+        let nf = n as f64;
+        let c = Vector2::new(su / nf, sv / nf);
+        let cov = Matrix2::new(
+            suu / nf - c.x * c.x + 1.0 / 12.0,
+            suv / nf - c.x * c.y,
+            suv / nf - c.x * c.y,
+            svv / nf - c.y * c.y + 1.0 / 12.0,
+        );
+        let det = cov.determinant();
+        if !(det > 0.0) {
+            continue;
+        }
+        // A filled ellipse has area 4π·√det(cov); its axes may differ by up to 4× (75° tilt).
+        let fill = nf / (4.0 * std::f64::consts::PI * det.sqrt());
+        let e = cov.symmetric_eigenvalues();
+        let axis_ratio = (e.min() / e.max()).sqrt();
+        let ellipse = (0.8..1.25).contains(&fill) && axis_ratio > 0.25;
+        // A circle cut by the border is less than an ellipse, but still convex and compact.
+        let cut = border && (0.45..1.25).contains(&fill) && axis_ratio > 0.15;
+        if (ellipse && !border) || cut {
+            out.push(Blob {
+                centroid: c,
+                area: nf,
+                cov,
+                clipped: border,
+            });
+        }
+    }
+    out
+}
+
+/// Lattice coordinates (i, j) → blob index.
+type Lattice = HashMap<(i32, i32), usize>;
+
+fn find_lattice(
+    blobs: &[Blob],
+    target: &Target,
+    params: &Params,
+) -> std::result::Result<Lattice, String> {
+    let points: Vec<[f64; 2]> = blobs.iter().map(|b| [b.centroid.x, b.centroid.y]).collect();
+    let tree: ImmutableKdTree<f64, 2> =
+        ImmutableKdTree::new_from_slice(&points).map_err(|e| format!("k-d tree: {e:?}"))?;
+    let n_grid = (target.rows * target.cols) as usize;
+    let nearest = |p: Vector2<f64>, k: usize| -> Vec<(f64, usize)> {
+        tree.query(&[p.x, p.y])
+            .nearest_n::<SquaredEuclidean<f64>>(NonZero::new(k).unwrap_or(NonZero::<usize>::MIN))
+            .execute()
+            .into_iter()
+            .map(|r| (r.distance.sqrt(), r.item as usize))
+            .collect()
+    };
+    // Seeds: blobs of the most common size first.
+    let mut areas: Vec<f64> = blobs.iter().map(|b| b.area).collect();
+    areas.sort_by(f64::total_cmp);
+    let mut order: Vec<usize> = (0..blobs.len()).collect();
+    order.sort_by(|&a, &b| {
+        let score = |i: usize| {
+            let a = blobs[i].area;
+            let m = areas[areas.len() / 2];
+            (a / m).ln().abs()
+        };
+        score(a).total_cmp(&score(b))
+    });
+    let mut best_partial = 0usize;
+    for &seed in order.iter().take(params.max_seeds) {
+        let nn = nearest(blobs[seed].centroid, 9);
+        let similar = |i: usize| {
+            let r = blobs[i].area / blobs[seed].area;
+            (0.5..2.0).contains(&r)
+        };
+        let cands: Vec<(f64, usize)> = nn
+            .into_iter()
+            .filter(|&(_, i)| i != seed && similar(i))
+            .collect();
+        let Some(&(_, ia)) = cands.first() else {
+            continue;
+        };
+        let a = blobs[ia].centroid - blobs[seed].centroid;
+        let Some(&(_, ib)) = cands.iter().skip(1).find(|&&(_, i)| {
+            let b = blobs[i].centroid - blobs[seed].centroid;
+            (a.dot(&b) / (a.norm() * b.norm())).abs() < 0.5
+        }) else {
+            continue;
+        };
+        let mut b = blobs[ib].centroid - blobs[seed].centroid;
+        if b.norm() > 2.0 * a.norm() || a.norm() > 2.0 * b.norm() {
+            continue;
+        }
+        // Orient the lattice as the image: i along a, j along b with a × b > 0.
+        let mut a = a;
+        if a.x * b.y - a.y * b.x < 0.0 {
+            std::mem::swap(&mut a, &mut b);
+        }
+        let lattice = grow(blobs, seed, a, b, &nearest, n_grid);
+        if lattice.len() == n_grid {
+            let (imin, imax, jmin, jmax) = extent(&lattice);
+            let (ni, nj) = ((imax - imin + 1) as u32, (jmax - jmin + 1) as u32);
+            if (ni, nj) == (target.cols, target.rows) || (ni, nj) == (target.rows, target.cols) {
+                return Ok(lattice);
+            }
+        }
+        best_partial = best_partial.max(lattice.len().min(n_grid));
+    }
+    Err(format!(
+        "no {} × {} grid found: the largest lattice had {} of {} circles (occluded, out of view or cluttered)",
+        target.rows, target.cols, best_partial, n_grid
+    ))
+}
+
+fn extent(l: &Lattice) -> (i32, i32, i32, i32) {
+    let imin = l.keys().map(|k| k.0).min().unwrap_or(0);
+    let imax = l.keys().map(|k| k.0).max().unwrap_or(0);
+    let jmin = l.keys().map(|k| k.1).min().unwrap_or(0);
+    let jmax = l.keys().map(|k| k.1).max().unwrap_or(0);
+    (imin, imax, jmin, jmax)
+}
+
+fn grow(
+    blobs: &[Blob],
+    seed: usize,
+    a: Vector2<f64>,
+    b: Vector2<f64>,
+    nearest: &dyn Fn(Vector2<f64>, usize) -> Vec<(f64, usize)>,
+    n_grid: usize,
+) -> Lattice {
+    let mut lattice: Lattice = HashMap::new();
+    let mut taken: HashMap<usize, (i32, i32)> = HashMap::new();
+    // Per cell: its local steps along i and j.
+    let mut steps: HashMap<(i32, i32), (Vector2<f64>, Vector2<f64>)> = HashMap::new();
+    lattice.insert((0, 0), seed);
+    taken.insert(seed, (0, 0));
+    steps.insert((0, 0), (a, b));
+    let mut queue = VecDeque::from([(0i32, 0i32)]);
+    while let Some(cell) = queue.pop_front() {
+        if lattice.len() > n_grid + 2 {
+            break;
+        }
+        let p = blobs[lattice[&cell]].centroid;
+        let (sa, sb) = steps[&cell];
+        for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
+            let next = (cell.0 + di, cell.1 + dj);
+            if lattice.contains_key(&next) {
+                continue;
+            }
+            let step = sa * f64::from(di) + sb * f64::from(dj);
+            let predicted = p + step;
+            let Some(&(d, k)) = nearest(predicted, 1).first() else {
+                continue;
+            };
+            if d > 0.3 * step.norm() || taken.contains_key(&k) {
+                continue;
+            }
+            let ratio = blobs[k].area / blobs[lattice[&cell]].area;
+            if !(0.15..6.5).contains(&ratio) {
+                continue;
+            }
+            let actual = blobs[k].centroid - p;
+            let (na, nb) = if di != 0 {
+                (actual * f64::from(di), sb)
+            } else {
+                (sa, actual * f64::from(dj))
+            };
+            lattice.insert(next, k);
+            taken.insert(k, next);
+            steps.insert(next, (na, nb));
+            queue.push_back(next);
+        }
+    }
+    lattice
+}
+
+/// Assigns (row, col) to every lattice cell from the markers.
+fn label(
+    blobs: &[Blob],
+    lattice: &Lattice,
+    target: &Target,
+) -> std::result::Result<Vec<(u32, u32, usize)>, String> {
+    let (imin, _, jmin, _) = extent(lattice);
+    let cells: Vec<((i32, i32), usize)> = lattice
+        .iter()
+        .map(|(&(i, j), &b)| ((i - imin, j - jmin), b))
+        .collect();
+    // Lattice homography: local area scale, to compare blob areas across perspective.
+    let src: Vec<Vector2<f64>> = cells
+        .iter()
+        .map(|((i, j), _)| Vector2::new(f64::from(*i), f64::from(*j)))
+        .collect();
+    let dst: Vec<Vector2<f64>> = cells.iter().map(|(_, b)| blobs[*b].centroid).collect();
+    let h = homography(&src, &dst).ok_or("the grid's centres are degenerate")?;
+    let scale = |p: Vector2<f64>| local_area(&h, p);
+    let score: Vec<f64> = cells
+        .iter()
+        .zip(&src)
+        .map(|((_, b), p)| blobs[*b].area / scale(*p))
+        .collect();
+    let mut sorted = score.clone();
+    sorted.sort_by(f64::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    let Some(markers) = &target.markers else {
+        return Err("session.yaml names no markers, so the grid's orientation is ambiguous".into());
+    };
+    let ratio = markers.diameter_mm / target.diameter_mm;
+    let is_marker: Vec<bool> = score.iter().map(|s| s / median > ratio).collect();
+    let (ni, nj) = (
+        cells.iter().map(|c| c.0.0).max().unwrap_or(0) + 1,
+        cells.iter().map(|c| c.0.1).max().unwrap_or(0) + 1,
+    );
+    let (cols, rows) = (target.cols as i32, target.rows as i32);
+    // The four rotations that keep the image's orientation: (i, j) → (col, row).
+    let rotations: [(&str, fn(i32, i32, i32, i32) -> (i32, i32), bool); 4] = [
+        ("0°", |i, j, _, _| (i, j), false),
+        ("90°", |i, j, ni, _| (j, ni - 1 - i), true),
+        ("180°", |i, j, ni, nj| (ni - 1 - i, nj - 1 - j), false),
+        ("270°", |i, j, _, nj| (nj - 1 - j, i), true),
+    ];
+    let mut matches = Vec::new();
+    for (name, f, swaps) in rotations {
+        let dims = if swaps { (nj, ni) } else { (ni, nj) };
+        if dims != (cols, rows) {
+            continue;
+        }
+        let ok = cells.iter().zip(&is_marker).all(|(((i, j), _), &m)| {
+            let (c, r) = f(*i, *j, ni, nj);
+            m == markers.cells.contains(&[r as u32, c as u32])
+        });
+        if ok {
+            matches.push((name, f));
+        }
+    }
+    match matches.as_slice() {
+        [(_, f)] => Ok(cells
+            .iter()
+            .map(|((i, j), b)| {
+                let (c, r) = f(*i, *j, ni, nj);
+                (r as u32, c as u32, *b)
+            })
+            .collect()),
+        [] => {
+            let found = is_marker.iter().filter(|&&m| m).count();
+            Err(format!(
+                "the grid's orientation cannot be fixed: {found} circles look like markers, and no rotation of the grid puts them on the {} marker cells of session.yaml",
+                markers.cells.len()
+            ))
+        }
+        several => Err(format!(
+            "the grid's orientation is ambiguous: {} rotations match the markers",
+            several.len()
+        )),
+    }
+}
+
+/// |det ∂H/∂p| at p: image area of a unit lattice cell there.
+fn local_area(h: &Matrix3<f64>, p: Vector2<f64>) -> f64 {
+    let e = 1e-3;
+    let o = apply(h, p);
+    let du = (apply(h, p + Vector2::new(e, 0.0)) - o) / e;
+    let dv = (apply(h, p + Vector2::new(0.0, e)) - o) / e;
+    (du.x * dv.y - du.y * dv.x).abs()
+}
+
+/// How to turn a background level in ink back into the illumination it stands for.
+#[derive(Clone, Copy)]
+struct Level {
+    polarity: Polarity,
+    max: f64,
+}
+
+impl Level {
+    /// The board's grey level where the ink background is `bg`: the illumination, up to the
+    /// board's reflectance.
+    fn illumination(self, bg_ink: f64) -> f64 {
+        match self.polarity {
+            Polarity::DarkOnLight => self.max - bg_ink,
+            Polarity::LightOnDark => bg_ink,
+        }
+    }
+}
+
+/// The gravity centroid of a blob.
+fn gravity_centroid(
+    ink: &[f64],
+    w: usize,
+    h: usize,
+    blob: &Blob,
+    level: Level,
+    params: &Params,
+) -> Option<Vector2<f64>> {
+    let eig = blob.cov.symmetric_eigen();
+    let (e1, e2) = (
+        eig.eigenvectors.column(0).into_owned(),
+        eig.eigenvectors.column(1).into_owned(),
+    );
+    // Semi-axes of the filled ellipse: 2·√λ.
+    let a = 2.0 * eig.eigenvalues[0].max(0.0).sqrt();
+    let b = 2.0 * eig.eigenvalues[1].max(0.0).sqrt();
+    let m = params.window_margin_px;
+    let ring = 3.0;
+    let c = blob.centroid;
+    let reach = a.max(b) + m + ring + 1.0;
+    let (u0, u1) = ((c.x - reach).floor(), (c.x + reach).ceil());
+    let (v0, v1) = ((c.y - reach).floor(), (c.y + reach).ceil());
+    if u0 < 0.0 || v0 < 0.0 || u1 >= w as f64 || v1 >= h as f64 {
+        return None;
+    }
+    let inside = |p: Vector2<f64>, grow: f64| {
+        let d = p - c;
+        let x = d.dot(&e1) / (a + grow);
+        let y = d.dot(&e2) / (b + grow);
+        x * x + y * y <= 1.0
+    };
+    // Background plane from the ring, fitted to the ink (circles bright): dark intrusions of
+    // neighbouring circles are bright in ink and are dropped above the ring's median.
+    let mut ring_px = Vec::new();
+    for v in v0 as usize..=v1 as usize {
+        for u in u0 as usize..=u1 as usize {
+            let p = Vector2::new(u as f64, v as f64);
+            if inside(p, m + ring) && !inside(p, m) {
+                ring_px.push((p, ink[v * w + u]));
+            }
+        }
+    }
+    if ring_px.len() < 8 {
+        return None;
+    }
+    let mut vals: Vec<f64> = ring_px.iter().map(|r| r.1).collect();
+    vals.sort_by(f64::total_cmp);
+    let med = vals[vals.len() / 2];
+    let spread = (vals[vals.len() * 3 / 4] - vals[vals.len() / 4]).max(1.0);
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
+    for (p, val) in &ring_px {
+        if *val > med + 3.0 * spread {
+            continue;
+        }
+        let row = Vector3::new(1.0, p.x - c.x, p.y - c.y);
+        ata += row * row.transpose();
+        atb += row * *val;
+    }
+    let plane = ata.try_inverse()? * atb;
+    // Contrast weights over the dilated ellipse.
+    let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+    for v in v0 as usize..=v1 as usize {
+        for u in u0 as usize..=u1 as usize {
+            let p = Vector2::new(u as f64, v as f64);
+            if !inside(p, m) {
+                continue;
+            }
+            let bg = plane.x + plane.y * (p.x - c.x) + plane.z * (p.y - c.y);
+            // Contrast relative to the local illumination, so that a gradient of light across
+            // the circle does not weight one side more.
+            let wt = (ink[v * w + u] - bg) / level.illumination(bg).max(1e-3 * level.max);
+            sw += wt;
+            su += wt * (p.x - c.x);
+            sv += wt * (p.y - c.y);
+        }
+    }
+    if !(sw > 0.0) {
+        return None;
+    }
+    Some(c + Vector2::new(su / sw, sv / sw))
+}

@@ -1,0 +1,479 @@
+//! Stage `joint_refine`: the one-stage calibration made exact.
+//!
+//! One least-squares problem over the camera (intrinsics and distortion), X = T_H←C,
+//! Z = T_B←W and the laser plane, from every circle centre and every stripe point at once. With
+//! a robot, no view has a pose of its own: `A_i = X⁻¹·T_i⁻¹·Z`, so the robot's poses tie the
+//! views together (the model of the Cramér–Rao bound). A bench session (no robot) has a free
+//! pose per view instead.
+//!
+//! Residuals, each whitened by its own noise:
+//! - a circle: observed centroid − its predicted perspective bias − projected centre (2, px);
+//! - a stripe point: its image distance to the image of the line where the laser plane cuts
+//!   that view's board plane (1, px, measured across the line).
+//!
+//! The two noise levels are estimated from the residuals (variance components), the centroid
+//! bias re-predicted, and the problem solved again until both settle; the covariance is
+//! `(JᵀWJ)⁻¹` at the final weights.
+//!
+//! [`crate::handeye`] uses the same problem with the camera fixed and no stripes.
+
+use nalgebra::{DMatrix, Point3, Vector2, Vector3};
+
+use crate::camera::Camera;
+use crate::centroid_bias;
+use crate::extrinsics::ViewObs;
+use crate::geometry::Iso3;
+use crate::solve::lm::{self, Residuals};
+use crate::solve::params::{
+    CAMERA_LEN, DistortionModel, NormalParam, POSE_LEN, PoseParam, camera_fixed, camera_from,
+    camera_params,
+};
+use crate::{Error, Result};
+
+/// Parameters of `joint_refine`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    pub distortion: DistortionModel,
+    /// Correct the perspective bias of circle centroids.
+    pub centroid_bias: bool,
+    /// Rounds of re-weighting and bias re-prediction.
+    pub rounds: usize,
+    /// Largest accepted ratio of the joint reprojection RMS to the camera-alone RMS; above it
+    /// the robot's poses are too inaccurate for the one-stage model.
+    pub max_rms_ratio: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            distortion: DistortionModel::K1K2P1P2,
+            centroid_bias: true,
+            rounds: 3,
+            max_rms_ratio: 3.0,
+        }
+    }
+}
+
+/// What the problem is started from.
+#[derive(Debug, Clone)]
+pub struct Start {
+    pub camera: Camera,
+    /// X = T_H←C and Z = T_B←W (robot sessions).
+    pub hand_eye: Option<Iso3>,
+    pub robot_world: Option<Iso3>,
+    /// A_i per view (bench sessions; also the start of the bias prediction).
+    pub poses: Vec<Iso3>,
+    /// Laser plane `n·p_c + d = 0` (normal, d_mm), when there are stripes.
+    pub plane: Option<(Vector3<f64>, f64)>,
+}
+
+/// Observations.
+#[derive(Debug, Clone, Copy)]
+pub struct Observations<'a> {
+    /// Raw circle centroids per view, with the circles' radii.
+    pub views: &'a [ViewObs],
+    /// Stripe centres per view, pixels (empty when the view has none).
+    pub stripes: &'a [Vec<Vector2<f64>>],
+    /// T_i = T_B←H per view; `None` for a bench session.
+    pub robot: Option<&'a [Iso3]>,
+}
+
+/// The refined calibration and its covariance.
+#[derive(Debug, Clone)]
+pub struct Refined {
+    pub camera: Camera,
+    pub hand_eye: Option<Iso3>,
+    pub robot_world: Option<Iso3>,
+    /// A_i per view: predicted through the chain with a robot, free without.
+    pub poses: Vec<Iso3>,
+    pub plane: Option<(Vector3<f64>, f64)>,
+    /// Standard deviations, same units as the estimates.
+    pub camera_sd: [f64; CAMERA_LEN],
+    /// X and Z: rotation (rad, about the axes of H resp. B) and translation (mm).
+    pub hand_eye_sd: Option<[f64; 6]>,
+    pub robot_world_sd: Option<[f64; 6]>,
+    /// Plane normal tilt (rad, each of two tangent directions) and d (mm).
+    pub plane_sd: Option<[f64; 3]>,
+    /// Covariance of `[X rot, X t]`, `[Z rot, Z t]`, plane `[a, b, d]` (units as above).
+    pub hand_eye_cov: Option<DMatrix<f64>>,
+    pub plane_cov: Option<DMatrix<f64>>,
+    /// Plane tangent basis the plane covariance refers to.
+    pub plane_basis: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// Full covariance of the camera block (8 × 8).
+    pub camera_cov: DMatrix<f64>,
+    /// Estimated noise of circle centres and stripe points, pixels.
+    pub circle_sigma_px: f64,
+    pub stripe_sigma_px: Option<f64>,
+    /// Reprojection RMS per view and overall, pixels (bias-corrected centroids).
+    pub view_rms_px: Vec<f64>,
+    pub rms_px: f64,
+}
+
+/// Where each unknown sits in the parameter vector.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
+    n_views: usize,
+    robot: bool,
+    plane: bool,
+}
+
+impl Layout {
+    fn x(&self) -> usize {
+        CAMERA_LEN
+    }
+    fn z(&self) -> usize {
+        CAMERA_LEN + POSE_LEN
+    }
+    fn pose(&self, v: usize) -> usize {
+        CAMERA_LEN + POSE_LEN * v
+    }
+    fn plane(&self) -> usize {
+        if self.robot {
+            CAMERA_LEN + 2 * POSE_LEN
+        } else {
+            CAMERA_LEN + POSE_LEN * self.n_views
+        }
+    }
+    fn len(&self) -> usize {
+        self.plane() + if self.plane { 3 } else { 0 }
+    }
+}
+
+struct Problem<'a> {
+    layout: Layout,
+    obs: Observations<'a>,
+    /// Bias-corrected circle observations.
+    circles: Vec<Vec<Vector2<f64>>>,
+    xp: PoseParam,
+    zp: PoseParam,
+    posep: Vec<PoseParam>,
+    np: NormalParam,
+    /// Block → (view, index, is_stripe).
+    blocks: Vec<(usize, usize, bool)>,
+    block_params: Vec<Vec<usize>>,
+    sigma_circle: f64,
+    sigma_stripe: f64,
+}
+
+impl Problem<'_> {
+    fn pose(&self, x: &[f64], v: usize) -> Iso3 {
+        let l = &self.layout;
+        if l.robot {
+            let xx = self.xp.pose(&x[l.x()..l.x() + POSE_LEN]);
+            let zz = self.zp.pose(&x[l.z()..l.z() + POSE_LEN]);
+            let t = self.obs.robot.map(|r| r[v]).unwrap_or_else(Iso3::identity);
+            xx.inverse() * t.inverse() * zz
+        } else {
+            let o = l.pose(v);
+            self.posep[v].pose(&x[o..o + POSE_LEN])
+        }
+    }
+
+    fn plane(&self, x: &[f64]) -> (Vector3<f64>, f64) {
+        let o = self.layout.plane();
+        (self.np.normal(Vector2::new(x[o], x[o + 1])), x[o + 2])
+    }
+}
+
+/// Image distance of a stripe pixel from the image of the laser–board line (signed, px).
+pub fn stripe_residual(
+    camera: &Camera,
+    pose_cam_world: &Iso3,
+    normal: &Vector3<f64>,
+    d_mm: f64,
+    q: Vector2<f64>,
+) -> Option<f64> {
+    let ray = camera.ray(q).ok()?;
+    let m = pose_cam_world.rotation * Vector3::z();
+    let t = pose_cam_world.translation.vector;
+    // Board plane m·p = m·t: the ray p = s·ray.
+    let s = m.dot(&t) / m.dot(&ray);
+    let p = ray * s;
+    let l = normal.cross(&m);
+    if l.norm() < 1e-9 {
+        return None;
+    }
+    let g = m.cross(&l).normalize();
+    let k = -(normal.dot(&p) + d_mm) / normal.dot(&g);
+    let f = p + g * k;
+    let qf = camera.project(&Point3::from(f))?;
+    let qg = camera.project(&Point3::from(f + g * 1e-3))?;
+    let dir = (qg - qf).normalize();
+    Some((q - qf).dot(&dir))
+}
+
+impl Residuals for Problem<'_> {
+    fn n_params(&self) -> usize {
+        self.layout.len()
+    }
+    fn n_blocks(&self) -> usize {
+        self.blocks.len()
+    }
+    fn block_params(&self, b: usize) -> &[usize] {
+        &self.block_params[b]
+    }
+    fn block_len(&self, b: usize) -> usize {
+        if self.blocks[b].2 { 1 } else { 2 }
+    }
+    fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+        let (v, k, stripe) = self.blocks[b];
+        let cam = camera_from(&x[..CAMERA_LEN]);
+        let pose = self.pose(x, v);
+        if stripe {
+            let (n, d) = self.plane(x);
+            let q = self.obs.stripes[v][k];
+            out[0] = stripe_residual(&cam, &pose, &n, d, q).unwrap_or(f64::NAN) / self.sigma_stripe;
+        } else {
+            let w = self.obs.views[v].world_mm[k];
+            let q = cam
+                .project(&(pose * Point3::new(w.x, w.y, 0.0)))
+                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+            let m = self.circles[v][k];
+            out[0] = (q.x - m.x) / self.sigma_circle;
+            out[1] = (q.y - m.y) / self.sigma_circle;
+        }
+    }
+    fn step(&self, j: usize, xj: f64) -> f64 {
+        if (4..CAMERA_LEN).contains(&j) {
+            1e-7
+        } else {
+            1e-6 * xj.abs().max(1.0)
+        }
+    }
+}
+
+fn degenerate(stage: &'static str, reason: impl Into<String>) -> Error {
+    Error::Degenerate {
+        stage,
+        reason: reason.into(),
+    }
+}
+
+/// Solves the joint problem. `fix_camera` keeps the camera at its start (the hand–eye
+/// refinement); stripes are used when `start.plane` is given.
+pub fn refine(
+    obs: Observations<'_>,
+    start: &Start,
+    params: &Params,
+    fix_camera: bool,
+    stage: &'static str,
+) -> Result<Refined> {
+    let n_views = obs.views.len();
+    let robot = obs.robot.is_some();
+    if robot && (start.hand_eye.is_none() || start.robot_world.is_none()) {
+        return Err(degenerate(
+            stage,
+            "a robot session needs X and Z to start from",
+        ));
+    }
+    let use_plane = start.plane.is_some() && obs.stripes.iter().any(|s| !s.is_empty());
+    let layout = Layout {
+        n_views,
+        robot,
+        plane: use_plane,
+    };
+    let (xp, xx) = PoseParam::new(&start.hand_eye.unwrap_or_else(Iso3::identity));
+    let (zp, zx) = PoseParam::new(&start.robot_world.unwrap_or_else(Iso3::identity));
+    let mut x0 = camera_params(&start.camera).to_vec();
+    let mut posep = Vec::new();
+    if robot {
+        x0.extend_from_slice(&xx);
+        x0.extend_from_slice(&zx);
+    } else {
+        for p in &start.poses {
+            let (pp, px) = PoseParam::new(p);
+            posep.push(pp);
+            x0.extend_from_slice(&px);
+        }
+    }
+    let (n0, d0) = start.plane.unwrap_or((Vector3::z(), -100.0));
+    let np = NormalParam::new(n0);
+    if use_plane {
+        x0.extend_from_slice(&[0.0, 0.0, d0]);
+    }
+    let mut blocks = Vec::new();
+    let mut block_params = Vec::new();
+    let cam_idx: Vec<usize> = (0..CAMERA_LEN).collect();
+    for v in 0..n_views {
+        let mut pose_idx: Vec<usize> = if robot {
+            (layout.x()..layout.x() + 2 * POSE_LEN).collect()
+        } else {
+            (layout.pose(v)..layout.pose(v) + POSE_LEN).collect()
+        };
+        let mut base = cam_idx.clone();
+        base.append(&mut pose_idx);
+        for k in 0..obs.views[v].world_mm.len() {
+            blocks.push((v, k, false));
+            block_params.push(base.clone());
+        }
+        if use_plane {
+            let mut sp = base.clone();
+            sp.extend(layout.plane()..layout.plane() + 3);
+            for k in 0..obs.stripes.get(v).map_or(0, Vec::len) {
+                blocks.push((v, k, true));
+                block_params.push(sp.clone());
+            }
+        }
+    }
+    let mut fixed = vec![false; layout.len()];
+    let cam_fixed = camera_fixed(params.distortion);
+    for j in 0..CAMERA_LEN {
+        fixed[j] = fix_camera || cam_fixed[j];
+    }
+    let mut problem = Problem {
+        layout,
+        obs,
+        circles: obs.views.iter().map(|v| v.pixel.clone()).collect(),
+        xp,
+        zp,
+        posep,
+        np,
+        blocks,
+        block_params,
+        sigma_circle: 0.1,
+        sigma_stripe: 0.1,
+    };
+    let mut x = x0;
+    let mut sol = None;
+    for _round in 0..params.rounds.max(1) {
+        if params.centroid_bias {
+            let cam = camera_from(&x[..CAMERA_LEN]);
+            for v in 0..n_views {
+                let pose = if robot || sol.is_some() {
+                    problem.pose(&x, v)
+                } else {
+                    start.poses[v]
+                };
+                let view = &obs.views[v];
+                for k in 0..view.world_mm.len() {
+                    let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
+                    if r > 0.0
+                        && let Some(d) = centroid_bias::offset(&cam, &pose, view.world_mm[k], r)
+                    {
+                        problem.circles[v][k] = view.pixel[k] - d;
+                    }
+                }
+            }
+        }
+        let s = lm::solve(&problem, &x, &fixed, &lm::Options::default()).map_err(|e| {
+            degenerate(
+                stage,
+                format!("the problem is not determined by these views ({e:?})"),
+            )
+        })?;
+        x = s.x.clone();
+        // Variance components: each kind's noise from its own residuals.
+        let (mut ssr_c, mut n_c, mut ssr_s, mut n_s) = (0.0, 0usize, 0.0, 0usize);
+        let mut buf = [0.0; 2];
+        for b in 0..problem.blocks.len() {
+            let len = problem.block_len(b);
+            problem.eval(b, &x, &mut buf[..len]);
+            if problem.blocks[b].2 {
+                ssr_s += buf[0] * buf[0] * problem.sigma_stripe.powi(2);
+                n_s += 1;
+            } else {
+                ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * problem.sigma_circle.powi(2);
+                n_c += 2;
+            }
+        }
+        let n_total = (n_c + n_s) as f64;
+        let dof = (n_total - s.n_free as f64).max(1.0);
+        let inflate = n_total / dof;
+        if n_c > 0 {
+            problem.sigma_circle = (ssr_c / n_c as f64 * inflate).sqrt().max(1e-6);
+        }
+        if n_s > 0 {
+            problem.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
+        }
+        sol = Some(s);
+    }
+    // Information at the final weights.
+    let s = lm::solve(
+        &problem,
+        &x,
+        &fixed,
+        &lm::Options {
+            max_iterations: 1,
+            ..Default::default()
+        },
+    )
+    .map_err(|e| degenerate(stage, format!("singular at the solution ({e:?})")))?;
+    x = s.x.clone();
+    let n = problem.n_params();
+    let cov = s
+        .covariance_unit(n)
+        .ok_or_else(|| degenerate(stage, "singular information matrix at the solution"))?;
+    let sd = |j: usize| cov[(j, j)].max(0.0).sqrt();
+    let camera = camera_from(&x[..CAMERA_LEN]);
+    let mut camera_sd = [0.0; CAMERA_LEN];
+    for (j, v) in camera_sd.iter_mut().enumerate() {
+        *v = sd(j);
+    }
+    let poses: Vec<Iso3> = (0..n_views).map(|v| problem.pose(&x, v)).collect();
+    let block6 = |o: usize| {
+        let mut a = [0.0; 6];
+        for (k, v) in a.iter_mut().enumerate() {
+            *v = sd(o + k);
+        }
+        a
+    };
+    let (hand_eye, robot_world, hand_eye_sd, robot_world_sd, hand_eye_cov) = if robot {
+        let l = &problem.layout;
+        (
+            Some(problem.xp.pose(&x[l.x()..l.x() + POSE_LEN])),
+            Some(problem.zp.pose(&x[l.z()..l.z() + POSE_LEN])),
+            Some(block6(l.x())),
+            Some(block6(l.z())),
+            Some(cov.view((l.x(), l.x()), (12, 12)).into_owned()),
+        )
+    } else {
+        (None, None, None, None, None)
+    };
+    let (plane, plane_sd, plane_cov, plane_basis) = if use_plane {
+        let o = problem.layout.plane();
+        (
+            Some(problem.plane(&x)),
+            Some([sd(o), sd(o + 1), sd(o + 2)]),
+            Some(cov.view((o, o), (3, 3)).into_owned()),
+            Some((problem.np.e1, problem.np.e2)),
+        )
+    } else {
+        (None, None, None, None)
+    };
+    let mut view_rms_px = Vec::new();
+    let (mut total, mut count) = (0.0, 0usize);
+    for v in 0..n_views {
+        let view = &obs.views[v];
+        let mut ssr = 0.0;
+        for k in 0..view.world_mm.len() {
+            let w = view.world_mm[k];
+            let q = camera
+                .project(&(poses[v] * Point3::new(w.x, w.y, 0.0)))
+                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
+            ssr += (q - problem.circles[v][k]).norm_squared();
+        }
+        total += ssr;
+        count += view.world_mm.len();
+        view_rms_px.push((ssr / view.world_mm.len().max(1) as f64).sqrt());
+    }
+    Ok(Refined {
+        camera,
+        hand_eye,
+        robot_world,
+        poses,
+        plane,
+        camera_sd,
+        hand_eye_sd,
+        robot_world_sd,
+        plane_sd,
+        hand_eye_cov,
+        plane_cov,
+        plane_basis,
+        camera_cov: cov.view((0, 0), (CAMERA_LEN, CAMERA_LEN)).into_owned(),
+        circle_sigma_px: problem.sigma_circle,
+        stripe_sigma_px: use_plane.then_some(problem.sigma_stripe),
+        view_rms_px,
+        rms_px: (total / count.max(1) as f64).sqrt(),
+    })
+}
