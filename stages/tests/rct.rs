@@ -108,27 +108,6 @@ fn rct_calibrates() {
 
         fin.push(pose_difference(&own, &a_fin));
     }
-    {
-        // Reprojection through the linear chain, for comparison with the refinement.
-        let cam = cal.camera_alone.camera;
-        let (found_session, found) = detect_all();
-        let mut ssr = 0.0;
-        let mut n = 0;
-        for ((p, f), t) in found_session.poses.iter().zip(&found).zip(&robot) {
-            let _ = p;
-            let a = lx.inverse() * t.inverse() * lz;
-            for c in f.as_ref().expect("detected") {
-                let w = nalgebra::Point3::new(c.col as f64 * 25.4, c.row as f64 * 25.4, 0.0);
-                let q = cam.project(&(a * w)).expect("in front");
-                ssr += (q - c.pixel).norm_squared();
-                n += 1;
-            }
-        }
-        eprintln!(
-            "linear chain reprojection rms {:.3} px",
-            (ssr / n as f64).sqrt()
-        );
-    }
     let rms = |v: &[(f64, f64)]| (v.iter().map(|d| d.1 * d.1).sum::<f64>() / v.len() as f64).sqrt();
     let rms_deg = |v: &[(f64, f64)]| {
         (v.iter().map(|d| d.0 * d.0).sum::<f64>() / v.len() as f64)
