@@ -3,3 +3,4 @@
 //! same code in-process.
 
 pub mod cli;
+pub mod report;

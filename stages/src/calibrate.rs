@@ -13,13 +13,17 @@ use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::circles::{self, Circle};
+use crate::cloud;
 use crate::decode;
 use crate::extrinsics::ViewObs;
 use crate::geometry::Iso3;
 use crate::handeye;
 use crate::intrinsics;
 use crate::joint_refine::{self, Observations, Refined, Start};
+use crate::laser_plane;
 use crate::session::Session;
+use crate::sphere_fit;
+use crate::stripe;
 use crate::{Error, Result};
 
 /// Parameters of every stage.
@@ -29,7 +33,10 @@ pub struct Params {
     pub circles: circles::Params,
     pub intrinsics: intrinsics::Params,
     pub handeye: handeye::Params,
+    pub stripe: stripe::Params,
+    pub laser_plane: laser_plane::Params,
     pub joint_refine: joint_refine::Params,
+    pub sphere_fit: sphere_fit::Params,
 }
 
 /// What became of one pose.
@@ -44,6 +51,19 @@ pub struct PoseResult {
     pub own_pose_cam_world: Option<Iso3>,
     pub reprojection_rms_px: Option<f64>,
     pub circles: usize,
+    /// Stripe centres measured, and why none were (when the pose has a stripe image).
+    pub stripe_points: usize,
+    pub stripe_problem: Option<String>,
+}
+
+/// The scan of the reference sphere.
+#[derive(Debug, Clone)]
+pub struct Scan {
+    pub frames: usize,
+    /// Frames whose stripe could not be measured, with the reason.
+    pub frames_without_stripe: Vec<(usize, String)>,
+    pub points: Vec<cloud::FramePoints>,
+    pub sphere: sphere_fit::Fit,
 }
 
 /// The calibration of a session.
@@ -59,8 +79,11 @@ pub struct Calibration {
     /// True when the robot's poses disagree with the images far beyond the image noise, so
     /// that X and Z come from the pose-space refinement and the camera from the images alone.
     pub robot_inaccurate: bool,
+    /// The laser plane from `laser_plane` (before the joint refinement).
+    pub plane_alone: Option<laser_plane::Fit>,
     /// The final, jointly refined calibration.
     pub refined: Refined,
+    pub scan: Option<Scan>,
     pub poses: Vec<PoseResult>,
     pub warnings: Vec<String>,
 }
@@ -73,6 +96,7 @@ impl Calibration {
 
 struct Detected {
     circles: std::result::Result<Vec<Circle>, String>,
+    stripe: Option<std::result::Result<stripe::Centres, String>>,
     warnings: Vec<String>,
 }
 
@@ -85,14 +109,29 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         .map(|p| -> Result<Detected> {
             let img = decode::decode(&p.board_image, meta.width, meta.height, &params.decode)?;
             let circles = circles::detect(&img.image, &meta.target, &params.circles);
+            let mut warnings = img.warnings;
+            let stripe = match &p.stripe_image {
+                Some(path) if circles.is_ok() => {
+                    let s = decode::decode(path, meta.width, meta.height, &params.decode)?;
+                    warnings.extend(s.warnings);
+                    Some(stripe::extract_on_board(
+                        &s.image,
+                        &img.image,
+                        &params.stripe,
+                    ))
+                }
+                _ => None,
+            };
             Ok(Detected {
                 circles,
-                warnings: img.warnings,
+                stripe,
+                warnings,
             })
         })
         .collect::<Result<_>>()?;
     let mut warnings: Vec<String> = Vec::new();
     let mut views = Vec::new();
+    let mut stripes: Vec<Vec<Vector2<f64>>> = Vec::new();
     let mut used = Vec::new();
     let mut poses: Vec<PoseResult> = Vec::new();
     for (p, d) in session.poses.iter().zip(&detected) {
@@ -108,12 +147,25 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
             own_pose_cam_world: None,
             reprojection_rms_px: None,
             circles: 0,
+            stripe_points: 0,
+            stripe_problem: None,
         };
         match &d.circles {
             Ok(c) => {
                 r.circles = c.len();
                 views.push(view_obs(p.index, c, &meta.target));
                 used.push(poses.len());
+                match &d.stripe {
+                    Some(Ok(s)) => {
+                        r.stripe_points = s.pixels.len();
+                        stripes.push(s.pixels.clone());
+                    }
+                    Some(Err(e)) => {
+                        r.stripe_problem = Some(e.clone());
+                        stripes.push(Vec::new());
+                    }
+                    None => stripes.push(Vec::new()),
+                }
             }
             Err(reason) => r.rejected = Some(reason.clone()),
         }
@@ -139,7 +191,22 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     } else {
         None
     };
-    let stripes: Vec<Vec<Vector2<f64>>> = vec![Vec::new(); views.len()];
+    let has_stripes = session.poses.iter().any(|p| p.stripe_image.is_some());
+    let plane_alone = if has_stripes {
+        Some(laser_plane::fit(
+            &camera_alone.camera,
+            &camera_alone.poses,
+            &stripes,
+            &params.laser_plane,
+        )?)
+    } else {
+        None
+    };
+    let stripes: Vec<Vec<Vector2<f64>>> = match &plane_alone {
+        Some(f) => f.kept.clone(),
+        None => vec![Vec::new(); views.len()],
+    };
+    let plane_start = plane_alone.as_ref().map(|f| (f.normal, f.d_mm));
     let (linear, hand_eye_stage, start) = match &robot {
         Some(t) => {
             let (x, z) = handeye::linear(t, &camera_alone.poses, &params.handeye)?;
@@ -150,15 +217,17 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
                 poses: camera_alone.poses.clone(),
                 plane: None,
             };
+            let no_stripes = vec![Vec::new(); views.len()];
             let obs = Observations {
                 views: &views,
-                stripes: &stripes,
+                stripes: &no_stripes,
                 robot: Some(t),
             };
             let he = joint_refine::refine(obs, &start, &params.joint_refine, true, "handeye")?;
             let start = Start {
                 hand_eye: he.hand_eye,
                 robot_world: he.robot_world,
+                plane: plane_start,
                 ..start
             };
             (Some((x, z)), Some(he), start)
@@ -171,7 +240,7 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
                 hand_eye: None,
                 robot_world: None,
                 poses: camera_alone.poses.clone(),
-                plane: None,
+                plane: plane_start,
             },
         ),
     };
@@ -221,8 +290,22 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         poses[slot].pose_cam_world = Some(refined.poses[k]);
         poses[slot].reprojection_rms_px = Some(refined.view_rms_px[k]);
     }
+    let scan = match (&session.scan, &refined.plane, &refined.hand_eye) {
+        (Some(frames), Some((n, d)), Some(x)) => Some(run_scan(
+            session,
+            frames,
+            &refined.camera,
+            n,
+            *d,
+            x,
+            params,
+        )?),
+        _ => None,
+    };
     Ok(Calibration {
         session_id: meta.session_id.clone(),
+        plane_alone,
+        scan,
         camera_alone,
         linear,
         hand_eye_stage,
@@ -251,4 +334,57 @@ fn view_obs(pose: usize, circles: &[Circle], target: &crate::session::Target) ->
             .map(|c| target.circle_diameter_mm(c.row, c.col) / 2.0)
             .collect(),
     }
+}
+
+fn run_scan(
+    session: &Session,
+    frames: &[crate::session::ScanFrame],
+    camera: &Camera,
+    normal: &nalgebra::Vector3<f64>,
+    d_mm: f64,
+    hand_eye: &Iso3,
+    params: &Params,
+) -> Result<Scan> {
+    let meta = &session.meta;
+    let along_rows = stripe::scan_direction(normal, camera.intrinsics.fu, camera.intrinsics.fv);
+    let per_frame: Vec<std::result::Result<cloud::FramePoints, (usize, String)>> = frames
+        .par_iter()
+        .map(|f| -> Result<_> {
+            let img = decode::decode(&f.image, meta.width, meta.height, &params.decode)?;
+            let t = session
+                .pose_base_flange(&f.robot)
+                .ok_or_else(|| Error::Degenerate {
+                    stage: "cloud",
+                    reason: format!("scan frame {} has no robot pose", f.index),
+                })?;
+            Ok(
+                match stripe::extract_scan(&img.image, along_rows, &params.stripe) {
+                    Ok(c) => Ok(cloud::transform(
+                        f.index, &c.pixels, camera, normal, d_mm, hand_eye, &t,
+                    )?),
+                    Err(e) => Err((f.index, e)),
+                },
+            )
+        })
+        .collect::<Result<_>>()?;
+    let mut points = Vec::new();
+    let mut frames_without_stripe = Vec::new();
+    for r in per_frame {
+        match r {
+            Ok(p) => points.push(p),
+            Err(e) => frames_without_stripe.push(e),
+        }
+    }
+    let all: Vec<nalgebra::Point3<f64>> = points
+        .iter()
+        .flat_map(|p| p.base_mm.iter().copied())
+        .collect();
+    let certified = meta.reference.as_ref().map(|r| r.diameter_mm);
+    let sphere = sphere_fit::fit(&all, certified, &params.sphere_fit)?;
+    Ok(Scan {
+        frames: frames.len(),
+        frames_without_stripe,
+        points,
+        sphere,
+    })
 }

@@ -377,6 +377,9 @@ fn grow(
     lattice
 }
 
+/// A rotation of the lattice: (i, j, ni, nj) → (col, row).
+type Rotation = fn(i32, i32, i32, i32) -> (i32, i32);
+
 /// Assigns (row, col) to every lattice cell from the markers.
 fn label(
     blobs: &[Blob],
@@ -415,7 +418,7 @@ fn label(
     );
     let (cols, rows) = (target.cols as i32, target.rows as i32);
     // The four rotations that keep the image's orientation: (i, j) → (col, row).
-    let rotations: [(&str, fn(i32, i32, i32, i32) -> (i32, i32), bool); 4] = [
+    let rotations: [(&str, Rotation, bool); 4] = [
         ("0°", |i, j, _, _| (i, j), false),
         ("90°", |i, j, ni, _| (j, ni - 1 - i), true),
         ("180°", |i, j, ni, nj| (ni - 1 - i, nj - 1 - j), false),

@@ -27,10 +27,16 @@
 //! - [`kinematics`]: the standard Denavit–Hartenberg chain, forward and numerical inverse kinematics.
 //! - [`session`]: reading (and writing) `robocal-session/1` sessions and simulator `truth.yaml`.
 
+// `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must fail a check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Numerical loops index several parallel arrays by the same index; iterators would hide that.
+#![allow(clippy::needless_range_loop)]
+
 pub mod calibrate;
 pub mod camera;
 pub mod centroid_bias;
 pub mod circles;
+pub mod cloud;
 pub mod decode;
 pub mod error;
 pub mod extrinsics;
@@ -39,7 +45,10 @@ pub mod handeye;
 pub mod intrinsics;
 pub mod joint_refine;
 pub mod kinematics;
+pub mod laser_plane;
 pub mod session;
 pub mod solve;
+pub mod sphere_fit;
+pub mod stripe;
 
 pub use error::{Diagnostic, Diagnostics, Error, Result};

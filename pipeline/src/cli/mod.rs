@@ -1,5 +1,6 @@
 //! Command-line interface: one module per subcommand.
 
+mod calibrate;
 mod check;
 mod demo;
 mod simulate;
@@ -24,6 +25,8 @@ pub enum Command {
     /// Simulate the embedded demo archive (configs/scenarios/demo.yaml) if it is absent, and
     /// check every session in it.
     Demo(demo::Args),
+    /// Calibrate one session: camera, X, Z, laser plane and the reference sphere.
+    Calibrate(calibrate::Args),
     /// Check session directories against robocal-session/1 and report every problem.
     Check(check::Args),
 }
@@ -32,6 +35,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Check(a) => check::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Demo(a) => demo::run(a),
     }
 }

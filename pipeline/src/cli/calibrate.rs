@@ -1,0 +1,143 @@
+//! `robocal calibrate SESSION_DIR [--json]`: run the calibration stages on one session in their
+//! natural order and print the result (a short summary, or one JSON document on stdout).
+//! Exit 0 on success, 1 when the session cannot be calibrated (the reason on stderr).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use robocal_stages::calibrate::{Params, calibrate};
+use robocal_stages::geometry::rotvec;
+use robocal_stages::session::Session;
+use robocal_stages::solve::params::DistortionModel;
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Model {
+    None,
+    K1,
+    K1K2,
+    K1K2P1P2,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The session directory (holds session.yaml).
+    pub session: PathBuf,
+    /// Print one JSON document (keys and units as in truth.yaml).
+    #[arg(long)]
+    pub json: bool,
+    /// Distortion model.
+    #[arg(long, value_enum, default_value = "k1k2p1p2")]
+    pub distortion: Model,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let session = match Session::read(&args.session) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{e}");
+            return Ok(ExitCode::from(1));
+        }
+    };
+    let model = match args.distortion {
+        Model::None => DistortionModel::None,
+        Model::K1 => DistortionModel::K1,
+        Model::K1K2 => DistortionModel::K1K2,
+        Model::K1K2P1P2 => DistortionModel::K1K2P1P2,
+    };
+    let mut params = Params::default();
+    params.intrinsics.distortion = model;
+    params.joint_refine.distortion = model;
+    let cal = match calibrate(&session, &params) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{}: {e}", args.session.display());
+            return Ok(ExitCode::from(1));
+        }
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&crate::report::json(&cal))?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
+    let r = &cal.refined;
+    let k = r.camera.intrinsics;
+    let d = r.camera.distortion;
+    let used = cal.poses.iter().filter(|p| p.rejected.is_none()).count();
+    println!(
+        "{}: {} of {} poses used",
+        cal.session_id,
+        used,
+        cal.poses.len()
+    );
+    for p in cal.poses.iter().filter(|p| p.rejected.is_some()) {
+        println!(
+            "  pose {}: left out — {}",
+            p.pose,
+            p.rejected.as_deref().unwrap_or("")
+        );
+    }
+    println!(
+        "  camera   fu {:.3} fv {:.3} u0 {:.3} v0 {:.3} px (sd {:.3} {:.3} {:.3} {:.3}); k1 {:.5} k2 {:.5} p1 {:.6} p2 {:.6}",
+        k.fu,
+        k.fv,
+        k.u0,
+        k.v0,
+        r.camera_sd[0],
+        r.camera_sd[1],
+        r.camera_sd[2],
+        r.camera_sd[3],
+        d.k1,
+        d.k2,
+        d.p1,
+        d.p2
+    );
+    println!(
+        "  reprojection RMS {:.4} px (circle noise {:.4} px)",
+        r.rms_px, r.circle_sigma_px
+    );
+    for (name, t) in [("X = T_H<-C", &r.hand_eye), ("Z = T_B<-W", &r.robot_world)] {
+        if let Some(t) = t {
+            let v = t.translation.vector;
+            let rv = rotvec(&t.rotation);
+            println!(
+                "  {name}  t [{:.3}, {:.3}, {:.3}] mm, rotvec [{:.5}, {:.5}, {:.5}] rad",
+                v.x, v.y, v.z, rv.x, rv.y, rv.z
+            );
+        }
+    }
+    if let Some((n, dd)) = &r.plane {
+        println!(
+            "  laser plane n [{:.6}, {:.6}, {:.6}], d {:.4} mm{}",
+            n.x,
+            n.y,
+            n.z,
+            dd,
+            cal.plane_alone
+                .as_ref()
+                .map(|f| format!(", fit RMS {:.4} mm over {} points", f.fit_rms_mm, f.points))
+                .unwrap_or_default()
+        );
+    }
+    if let Some(scan) = &cal.scan {
+        let s = &scan.sphere;
+        println!(
+            "  sphere   centre [{:.4}, {:.4}, {:.4}] mm, diameter {:.4} mm{}, PF {:.4} mm, RMS {:.4} mm ({} points)",
+            s.center_mm.x,
+            s.center_mm.y,
+            s.center_mm.z,
+            s.diameter_mm,
+            s.ps_mm
+                .map(|p| format!(" (PS {p:+.4} mm)"))
+                .unwrap_or_default(),
+            s.pf_mm,
+            s.rms_mm,
+            s.inliers
+        );
+    }
+    for w in &cal.warnings {
+        println!("  warning: {w}");
+    }
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,120 @@
+//! The calibration as one JSON document, keys and units as in truth.yaml
+//! (SESSION_FORMAT.md), so a result can be scored against any simulator's truth:
+//!
+//! - `intrinsics {fu, fv, u0, v0, k1, k2, p1, p2}` (px; dimensionless), each with `<key>_sd`;
+//! - `hand_eye {rotvec_rad, t_mm}` (X = T_H←C) and `robot_world {rotvec_rad, t_mm}`
+//!   (Z = T_B←W), with `rotation_sd_rad` (about the axes of H resp. B) and `t_mm_sd`;
+//! - `laser_plane {normal, d_mm, fit_rms_mm}` with `normal_sd_rad` (tilt about each of two
+//!   axes across the normal) and `d_mm_sd`;
+//! - `sphere {center_base_mm, diameter_mm, ps_mm, pf_mm, rms_mm}` with `center_base_mm_sd`,
+//!   `diameter_mm_sd`;
+//! - `poses [{pose, used, rotvec_rad, t_mm, reprojection_rms_px}]` (A_i = T_C←W), `used: false`
+//!   with a `reason` for a rejected view; `reprojection_rms_px`.
+//!
+//! Keys whose inputs the session lacks are absent.
+
+use robocal_stages::calibrate::Calibration;
+use robocal_stages::geometry::{Iso3, rotvec};
+use serde_json::{Map, Value, json};
+
+fn pose_json(p: &Iso3) -> (Value, Value) {
+    let r = rotvec(&p.rotation);
+    let t = p.translation.vector;
+    (json!([r.x, r.y, r.z]), json!([t.x, t.y, t.z]))
+}
+
+fn transform(p: &Iso3, sd: Option<[f64; 6]>) -> Value {
+    let (r, t) = pose_json(p);
+    let mut m = Map::new();
+    m.insert("rotvec_rad".into(), r);
+    m.insert("t_mm".into(), t);
+    if let Some(s) = sd {
+        m.insert("rotation_sd_rad".into(), json!([s[0], s[1], s[2]]));
+        m.insert("t_mm_sd".into(), json!([s[3], s[4], s[5]]));
+    }
+    Value::Object(m)
+}
+
+/// The JSON document of a calibration.
+pub fn json(cal: &Calibration) -> Value {
+    let r = &cal.refined;
+    let k = r.camera.intrinsics;
+    let d = r.camera.distortion;
+    let sd = r.camera_sd;
+    let mut doc = Map::new();
+    doc.insert("session_id".into(), json!(cal.session_id));
+    doc.insert(
+        "intrinsics".into(),
+        json!({
+            "fu": k.fu, "fv": k.fv, "u0": k.u0, "v0": k.v0,
+            "k1": d.k1, "k2": d.k2, "p1": d.p1, "p2": d.p2,
+            "fu_sd": sd[0], "fv_sd": sd[1], "u0_sd": sd[2], "v0_sd": sd[3],
+            "k1_sd": sd[4], "k2_sd": sd[5], "p1_sd": sd[6], "p2_sd": sd[7],
+        }),
+    );
+    if let Some(x) = &r.hand_eye {
+        doc.insert("hand_eye".into(), transform(x, r.hand_eye_sd));
+    }
+    if let Some(z) = &r.robot_world {
+        doc.insert("robot_world".into(), transform(z, r.robot_world_sd));
+    }
+    if let Some((n, dd)) = &r.plane {
+        let mut m = Map::new();
+        m.insert("normal".into(), json!([n.x, n.y, n.z]));
+        m.insert("d_mm".into(), json!(dd));
+        if let Some(f) = &cal.plane_alone {
+            m.insert("fit_rms_mm".into(), json!(f.fit_rms_mm));
+            m.insert("points".into(), json!(f.points));
+        }
+        if let Some(s) = r.plane_sd {
+            m.insert("normal_sd_rad".into(), json!([s[0], s[1]]));
+            m.insert("d_mm_sd".into(), json!(s[2]));
+        }
+        doc.insert("laser_plane".into(), Value::Object(m));
+    }
+    if let Some(scan) = &cal.scan {
+        let s = &scan.sphere;
+        let c = s.center_mm;
+        let mut m = Map::new();
+        m.insert("center_base_mm".into(), json!([c.x, c.y, c.z]));
+        m.insert("diameter_mm".into(), json!(s.diameter_mm));
+        if let Some(ps) = s.ps_mm {
+            m.insert("ps_mm".into(), json!(ps));
+        }
+        m.insert("pf_mm".into(), json!(s.pf_mm));
+        m.insert("rms_mm".into(), json!(s.rms_mm));
+        m.insert("center_base_mm_sd".into(), json!(s.center_sd_mm));
+        m.insert("diameter_mm_sd".into(), json!(s.diameter_sd_mm));
+        m.insert("points".into(), json!(s.inliers));
+        m.insert("points_total".into(), json!(s.points));
+        m.insert("frames".into(), json!(scan.frames));
+        doc.insert("sphere".into(), Value::Object(m));
+    }
+    let poses: Vec<Value> = cal
+        .poses
+        .iter()
+        .map(|p| match (&p.rejected, &p.pose_cam_world) {
+            (None, Some(a)) => {
+                let (rv, t) = pose_json(a);
+                json!({
+                    "pose": p.pose, "used": true, "rotvec_rad": rv, "t_mm": t,
+                    "reprojection_rms_px": p.reprojection_rms_px, "circles": p.circles,
+                    "stripe_points": p.stripe_points,
+                })
+            }
+            (reason, _) => json!({
+                "pose": p.pose, "used": false,
+                "reason": reason.clone().unwrap_or_else(|| "not used".into()),
+            }),
+        })
+        .collect();
+    doc.insert("poses".into(), Value::Array(poses));
+    doc.insert("reprojection_rms_px".into(), json!(r.rms_px));
+    doc.insert(
+        "noise".into(),
+        json!({"circle_sigma_px": r.circle_sigma_px, "stripe_sigma_px": r.stripe_sigma_px}),
+    );
+    doc.insert("robot_inaccurate".into(), json!(cal.robot_inaccurate));
+    doc.insert("warnings".into(), json!(cal.warnings));
+    Value::Object(doc)
+}

@@ -1,0 +1,38 @@
+//! Stage `cloud`: scan stripe points to the robot base frame (SESSION_FORMAT.md, "Scan
+//! points"): a stripe pixel's ray through its undistorted normalised point meets the laser
+//! plane in `p_c`, and `p_b = T_i·X·p_c`.
+
+use nalgebra::{Point3, Vector2, Vector3};
+
+use crate::Result;
+use crate::camera::Camera;
+use crate::geometry::Iso3;
+use crate::laser_plane::intersect;
+
+/// Points of one scan frame.
+#[derive(Debug, Clone)]
+pub struct FramePoints {
+    pub frame: usize,
+    /// In the base frame, mm.
+    pub base_mm: Vec<Point3<f64>>,
+}
+
+/// Maps one frame's stripe pixels to the base frame.
+pub fn transform(
+    frame: usize,
+    pixels: &[Vector2<f64>],
+    camera: &Camera,
+    normal: &Vector3<f64>,
+    d_mm: f64,
+    hand_eye: &Iso3,
+    pose_base_flange: &Iso3,
+) -> Result<FramePoints> {
+    let t = pose_base_flange * hand_eye;
+    let mut base_mm = Vec::with_capacity(pixels.len());
+    for &q in pixels {
+        if let Some(p_c) = intersect(camera, normal, d_mm, q)? {
+            base_mm.push(t * p_c);
+        }
+    }
+    Ok(FramePoints { frame, base_mm })
+}

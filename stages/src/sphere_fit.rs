@@ -1,0 +1,222 @@
+//! Stage `sphere_fit`: the reference sphere from the scan's point cloud.
+//!
+//! 1. **Start.** Random samples of 4 points give algebraic spheres
+//!    (`|p|² + D·p + E = 0`, linear); the one that explains most points within a tolerance — and,
+//!    with a certificate, has about its diameter — wins. Table points, which lie on a plane, are
+//!    thereby rejected.
+//! 2. **Geometric least squares** of the radial residuals `|p − c| − r` over the inliers,
+//!    with points beyond 3 robust sigmas dropped, repeated.
+//! 3. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
+//!    form error PF = range of the radial residuals, RMS of the residuals; standard deviations of
+//!    the centre and diameter from the fit.
+
+use nalgebra::{DMatrix, DVector, Point3, Vector3};
+
+use crate::solve::lm::{self, Residuals};
+use crate::{Error, Result};
+
+/// Parameters of `sphere_fit`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// Inlier tolerance of the start, mm.
+    pub start_tolerance_mm: f64,
+    /// Points beyond this many robust sigmas are dropped.
+    pub trim_sigmas: f64,
+    /// Random samples tried for the start.
+    pub samples: usize,
+    /// With a certificate, start spheres must be within this fraction of its diameter.
+    pub diameter_tolerance: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            start_tolerance_mm: 0.2,
+            trim_sigmas: 3.0,
+            samples: 500,
+            diameter_tolerance: 0.1,
+        }
+    }
+}
+
+/// The fitted sphere.
+#[derive(Debug, Clone)]
+pub struct Fit {
+    pub center_mm: Point3<f64>,
+    pub diameter_mm: f64,
+    pub center_sd_mm: [f64; 3],
+    pub diameter_sd_mm: f64,
+    /// PS = fitted − certified diameter (with a certificate).
+    pub ps_mm: Option<f64>,
+    /// PF = max − min radial residual.
+    pub pf_mm: f64,
+    pub rms_mm: f64,
+    pub inliers: usize,
+    pub points: usize,
+}
+
+fn degenerate(reason: impl Into<String>) -> Error {
+    Error::Degenerate {
+        stage: "sphere_fit",
+        reason: reason.into(),
+    }
+}
+
+/// Algebraic sphere through points (least squares): centre and radius.
+pub fn algebraic(points: &[Point3<f64>]) -> Option<(Point3<f64>, f64)> {
+    if points.len() < 4 {
+        return None;
+    }
+    let mut a = DMatrix::zeros(points.len(), 4);
+    let mut b = DVector::zeros(points.len());
+    for (k, p) in points.iter().enumerate() {
+        a[(k, 0)] = p.x;
+        a[(k, 1)] = p.y;
+        a[(k, 2)] = p.z;
+        a[(k, 3)] = 1.0;
+        b[k] = -(p.coords.norm_squared());
+    }
+    let x = a.svd(true, true).solve(&b, 1e-12).ok()?;
+    let c = Point3::new(-x[0] / 2.0, -x[1] / 2.0, -x[2] / 2.0);
+    let r2 = c.coords.norm_squared() - x[3];
+    (r2 > 0.0 && r2.is_finite()).then(|| (c, r2.sqrt()))
+}
+
+struct Geometric<'a> {
+    points: &'a [Point3<f64>],
+    idx: [usize; 4],
+}
+
+impl Residuals for Geometric<'_> {
+    fn n_params(&self) -> usize {
+        4
+    }
+    fn n_blocks(&self) -> usize {
+        self.points.len()
+    }
+    fn block_params(&self, _b: usize) -> &[usize] {
+        &self.idx
+    }
+    fn block_len(&self, _b: usize) -> usize {
+        1
+    }
+    fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+        out[0] = (self.points[b].coords - Vector3::new(x[0], x[1], x[2])).norm() - x[3];
+    }
+}
+
+/// A small deterministic generator for the sampling (xorshift64*).
+struct Rng(u64);
+
+impl Rng {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 33) as usize % n
+    }
+}
+
+/// Fits the sphere; `certified_mm` is the reference diameter when the session has one.
+pub fn fit(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params) -> Result<Fit> {
+    if points.len() < 10 {
+        return Err(degenerate(format!(
+            "{} scan points; the sphere needs at least 10 (out of view, or the laser off?)",
+            points.len()
+        )));
+    }
+    let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let mut best: Option<(usize, Point3<f64>, f64)> = None;
+    for _ in 0..params.samples {
+        let s: Vec<Point3<f64>> = (0..4).map(|_| points[rng.below(points.len())]).collect();
+        let Some((c, r)) = algebraic(&s) else {
+            continue;
+        };
+        if let Some(dc) = certified_mm
+            && ((2.0 * r - dc) / dc).abs() > params.diameter_tolerance
+        {
+            continue;
+        }
+        let count = points
+            .iter()
+            .filter(|p| ((*p - c).norm() - r).abs() < params.start_tolerance_mm)
+            .count();
+        if best.is_none_or(|b| count > b.0) {
+            best = Some((count, c, r));
+        }
+    }
+    let (_, c0, r0) = best.ok_or_else(|| {
+        degenerate("no sphere explains the scan points (the sphere is out of view?)")
+    })?;
+    let mut inl: Vec<Point3<f64>> = points
+        .iter()
+        .filter(|p| ((*p - c0).norm() - r0).abs() < params.start_tolerance_mm * 3.0)
+        .copied()
+        .collect();
+    let mut x = vec![c0.x, c0.y, c0.z, r0];
+    let mut sol = None;
+    for _ in 0..4 {
+        if inl.len() < 10 {
+            return Err(degenerate(format!(
+                "only {} points lie on the sphere",
+                inl.len()
+            )));
+        }
+        let p = Geometric {
+            points: &inl,
+            idx: [0, 1, 2, 3],
+        };
+        let s = lm::solve(&p, &x, &[false; 4], &lm::Options::default()).map_err(|e| {
+            degenerate(format!("the scan points do not determine a sphere ({e:?})"))
+        })?;
+        x = s.x.clone();
+        let c = Vector3::new(x[0], x[1], x[2]);
+        let res: Vec<f64> = points
+            .iter()
+            .map(|p| (p.coords - c).norm() - x[3])
+            .collect();
+        let mut inl_res: Vec<f64> = inl
+            .iter()
+            .map(|p| ((p.coords - c).norm() - x[3]).abs())
+            .collect();
+        inl_res.sort_by(f64::total_cmp);
+        let sigma = 1.4826 * inl_res[inl_res.len() / 2];
+        let next: Vec<Point3<f64>> = points
+            .iter()
+            .zip(&res)
+            .filter(|(_, r)| r.abs() <= params.trim_sigmas * sigma.max(1e-9))
+            .map(|(p, _)| *p)
+            .collect();
+        let stable = next.len() == inl.len();
+        inl = next;
+        sol = Some(s);
+        if stable {
+            break;
+        }
+    }
+    let s = sol.ok_or_else(|| degenerate("no fit ran"))?;
+    let c = Point3::new(x[0], x[1], x[2]);
+    let res: Vec<f64> = inl.iter().map(|p| (p - c).norm() - x[3]).collect();
+    let n = res.len() as f64;
+    let rms = (res.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
+    let pf =
+        res.iter().copied().fold(f64::MIN, f64::max) - res.iter().copied().fold(f64::MAX, f64::min);
+    let cov = s
+        .covariance_unit(4)
+        .ok_or_else(|| degenerate("the points do not determine the sphere (too small an arc?)"))?;
+    let s2 = rms * rms * n / (n - 4.0).max(1.0);
+    let sd = |j: usize| (cov[(j, j)] * s2).max(0.0).sqrt();
+    let diameter = 2.0 * x[3];
+    Ok(Fit {
+        center_mm: c,
+        diameter_mm: diameter,
+        center_sd_mm: [sd(0), sd(1), sd(2)],
+        diameter_sd_mm: 2.0 * sd(3),
+        ps_mm: certified_mm.map(|d| diameter - d),
+        pf_mm: pf,
+        rms_mm: rms,
+        inliers: inl.len(),
+        points: points.len(),
+    })
+}

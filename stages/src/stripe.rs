@@ -1,0 +1,337 @@
+//! Stage `stripe`: sub-pixel centres of the laser stripe.
+//!
+//! The stripe is measured across itself: along image rows when it runs closer to vertical,
+//! along columns otherwise (a centre found along any transversal of a straight, symmetric
+//! profile lies on its centre line). Each profile's centre is the centroid of the laser's
+//! light over a window of ±3 profile widths around its peak, re-centred once.
+//!
+//! - **Calibration poses** have a board image at the same pose. The stripe image's ambient
+//!   light may be dimmer than the board image's, so the laser's light is `S − k·B` with the
+//!   ratio `k` fitted (robustly) away from the stripe — never assumed to be 1. Windows that
+//!   touch a circle's edge in the board image are dropped: there the print's reflectance
+//!   changes across the profile and would pull its centre.
+//! - **Scan frames** have no such companion: each profile's background is the straight line
+//!   through the window's two ends, and the scan direction is the one along which the stripe
+//!   moves with depth, given by the laser plane.
+//!
+//! Pixel coordinates as everywhere: centre of the top-left pixel at (0, 0).
+
+use nalgebra::{Vector2, Vector3};
+
+use crate::decode::Gray;
+
+/// Parameters of `stripe`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Params {
+    /// A profile is measured when its peak exceeds this fraction of the stripe's typical peak.
+    pub min_peak: f64,
+    /// ... and this many times the noise of the laser image.
+    pub min_snr: f64,
+    /// Half-width of the centroid window in profile widths (sigma).
+    pub window_sigmas: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            min_peak: 0.25,
+            min_snr: 8.0,
+            window_sigmas: 3.0,
+        }
+    }
+}
+
+/// Stripe centres of one image.
+#[derive(Debug, Clone, Default)]
+pub struct Centres {
+    pub pixels: Vec<Vector2<f64>>,
+    /// Profiles measured along rows (true) or columns.
+    pub along_rows: bool,
+    /// Estimated profile width (Gaussian sigma), pixels.
+    pub width_px: f64,
+}
+
+/// A float image for the profiles.
+struct Plane<'a> {
+    w: usize,
+    h: usize,
+    data: &'a [f64],
+}
+
+impl Plane<'_> {
+    fn at(&self, along_rows: bool, line: usize, k: usize) -> f64 {
+        if along_rows {
+            self.data[line * self.w + k]
+        } else {
+            self.data[k * self.w + line]
+        }
+    }
+    fn lines(&self, along_rows: bool) -> (usize, usize) {
+        if along_rows {
+            (self.h, self.w)
+        } else {
+            (self.w, self.h)
+        }
+    }
+}
+
+fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Stripe centres of a calibration pose, from its stripe image and its board image.
+/// `Err` says why no stripe could be measured.
+pub fn extract_on_board(
+    stripe: &Gray,
+    board: &Gray,
+    params: &Params,
+) -> std::result::Result<Centres, String> {
+    let (w, h) = (stripe.width, stripe.height);
+    if (board.width, board.height) != (w, h) {
+        return Err("the stripe and board images differ in size".into());
+    }
+    // Ambient ratio k: the median of S/B over well-lit pixels (the stripe is a small part).
+    let ratios: Vec<f64> = stripe
+        .data
+        .iter()
+        .zip(&board.data)
+        .step_by(3)
+        .filter(|(_, b)| **b > 0.1 * board.max_level)
+        .map(|(s, b)| f64::from(*s) / f64::from(*b))
+        .collect();
+    if ratios.len() < 100 {
+        return Err("the board image is dark: the ambient light cannot be removed".into());
+    }
+    let k = percentile(ratios, 0.5);
+    let laser: Vec<f64> = stripe
+        .data
+        .iter()
+        .zip(&board.data)
+        .map(|(s, b)| f64::from(*s) - k * f64::from(*b))
+        .collect();
+    // Edges of the print: large board-image gradients.
+    let range = {
+        let sample: Vec<f64> = board
+            .data
+            .iter()
+            .step_by(5)
+            .map(|&v| f64::from(v))
+            .collect();
+        percentile(sample.clone(), 0.99) - percentile(sample, 0.01)
+    };
+    let mut edge = vec![false; w * h];
+    for v in 1..h.saturating_sub(1) {
+        for u in 1..w.saturating_sub(1) {
+            let gx = f64::from(board.at(u + 1, v)) - f64::from(board.at(u - 1, v));
+            let gy = f64::from(board.at(u, v + 1)) - f64::from(board.at(u, v - 1));
+            if (gx * gx + gy * gy).sqrt() * 0.5 > 0.04 * range {
+                edge[v * w + u] = true;
+            }
+        }
+    }
+    let plane = Plane { w, h, data: &laser };
+    let along_rows = orientation(&plane).ok_or("no laser stripe in the image (laser off?)")?;
+    measure(&plane, along_rows, params, Some(&edge), None)
+}
+
+/// Stripe centres of a scan frame; `shift_dir` is the image direction along which the stripe
+/// moves with depth (from the laser plane; see [`scan_direction`]).
+pub fn extract_scan(
+    image: &Gray,
+    along_rows: bool,
+    params: &Params,
+) -> std::result::Result<Centres, String> {
+    let data: Vec<f64> = image.data.iter().map(|&v| f64::from(v)).collect();
+    let plane = Plane {
+        w: image.width,
+        h: image.height,
+        data: &data,
+    };
+    measure(&plane, along_rows, params, None, Some(()))
+}
+
+/// Whether scan profiles run along rows: true when the laser plane's depth-shift direction
+/// in the image, `(n_x·fu, n_y·fv)`, is closer to horizontal.
+pub fn scan_direction(normal_cam: &Vector3<f64>, fu: f64, fv: f64) -> bool {
+    (normal_cam.x * fu).abs() >= (normal_cam.y * fv).abs()
+}
+
+/// True (rows) when the bright stripe pixels spread more vertically than horizontally.
+fn orientation(p: &Plane<'_>) -> Option<bool> {
+    let top = percentile(p.data.iter().step_by(2).copied().collect(), 0.9995);
+    if !(top > 0.0) {
+        return None;
+    }
+    let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for v in 0..p.h {
+        for u in 0..p.w {
+            if p.data[v * p.w + u] > 0.5 * top {
+                let (x, y) = (u as f64, v as f64);
+                n += 1.0;
+                su += x;
+                sv += y;
+                suu += x * x;
+                svv += y * y;
+                suv += x * y;
+            }
+        }
+    }
+    if n < 10.0 {
+        return None;
+    }
+    let (mu, mv) = (su / n, sv / n);
+    let (cuu, cvv, cuv) = (suu / n - mu * mu, svv / n - mv * mv, suv / n - mu * mv);
+    // Principal direction of the bright pixels.
+    let angle = 0.5 * (2.0 * cuv).atan2(cuu - cvv);
+    Some(angle.sin().abs() > angle.cos().abs())
+}
+
+/// One profile's peak: (line, index of the peak, peak value).
+fn measure(
+    p: &Plane<'_>,
+    along_rows: bool,
+    params: &Params,
+    edge: Option<&[bool]>,
+    local_background: Option<()>,
+) -> std::result::Result<Centres, String> {
+    let (n_lines, len) = p.lines(along_rows);
+    // Noise of the laser image: MAD of horizontal differences.
+    let diffs: Vec<f64> = p
+        .data
+        .windows(2)
+        .step_by(7)
+        .map(|d| (d[1] - d[0]).abs())
+        .collect();
+    let noise = percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt();
+    let mut peaks = Vec::new();
+    for line in 0..n_lines {
+        let mut best = (0usize, f64::MIN);
+        for k in 0..len {
+            let v = p.at(along_rows, line, k);
+            if v > best.1 {
+                best = (k, v);
+            }
+        }
+        peaks.push(best);
+    }
+    let typical = percentile(peaks.iter().map(|b| b.1).collect(), 0.75);
+    if !(typical > params.min_snr * noise.max(1e-9)) {
+        return Err("no laser stripe in the image (laser off?)".into());
+    }
+    // Profile width from the strongest profiles: second moment above half maximum ×
+    // the Gaussian correction is crude; use the full width at half maximum instead.
+    let mut widths = Vec::new();
+    for (line, &(k, v)) in peaks.iter().enumerate() {
+        if v < 0.8 * typical {
+            continue;
+        }
+        let half = v / 2.0;
+        let (mut a, mut b) = (k, k);
+        while a > 0 && p.at(along_rows, line, a - 1) > half {
+            a -= 1;
+        }
+        while b + 1 < len && p.at(along_rows, line, b + 1) > half {
+            b += 1;
+        }
+        widths.push((b - a + 1) as f64 / 2.3548);
+    }
+    let sigma = percentile(widths, 0.5).max(0.5);
+    let half = (params.window_sigmas * sigma).ceil() as usize + 1;
+    let mut out = Vec::new();
+    for (line, &(k, v)) in peaks.iter().enumerate() {
+        if v < params.min_peak * typical || v < params.min_snr * noise {
+            continue;
+        }
+        let Some(c) = centroid(
+            p,
+            along_rows,
+            line,
+            k as f64,
+            half,
+            local_background.is_some(),
+        ) else {
+            continue;
+        };
+        let Some(c) = centroid(p, along_rows, line, c, half, local_background.is_some()) else {
+            continue;
+        };
+        let (lo, hi) = (
+            (c - half as f64).floor() as usize,
+            (c + half as f64).ceil() as usize,
+        );
+        if let Some(e) = edge {
+            let touches = (lo..=hi.min(len - 1)).any(|q| {
+                let idx = if along_rows {
+                    line * p.w + q
+                } else {
+                    q * p.w + line
+                };
+                e[idx]
+            });
+            if touches {
+                continue;
+            }
+        }
+        out.push(if along_rows {
+            Vector2::new(c, line as f64)
+        } else {
+            Vector2::new(line as f64, c)
+        });
+    }
+    if out.len() < 10 {
+        return Err(format!(
+            "only {} stripe profiles could be measured (laser off, or the stripe off the board?)",
+            out.len()
+        ));
+    }
+    Ok(Centres {
+        pixels: out,
+        along_rows,
+        width_px: sigma,
+    })
+}
+
+/// Centroid of the profile over `centre ± half`, with partial weights at the window's ends so
+/// that it is a continuous function of `centre`. With `local` a linear background through the
+/// window's ends is removed first.
+fn centroid(
+    p: &Plane<'_>,
+    along_rows: bool,
+    line: usize,
+    centre: f64,
+    half: usize,
+    local: bool,
+) -> Option<f64> {
+    let (_, len) = p.lines(along_rows);
+    let lo = centre - half as f64;
+    let hi = centre + half as f64;
+    if lo < 1.0 || hi > (len - 2) as f64 {
+        return None;
+    }
+    let (a, b) = (lo.floor() as usize, hi.ceil() as usize);
+    let (bg0, bg1) = if local {
+        (p.at(along_rows, line, a - 1), p.at(along_rows, line, b + 1))
+    } else {
+        (0.0, 0.0)
+    };
+    let (mut sw, mut sx) = (0.0, 0.0);
+    for q in a..=b {
+        let x = q as f64;
+        // Coverage of pixel q (extent x ± 0.5) by the window [lo, hi].
+        let cover = ((x + 0.5).min(hi) - (x - 0.5).max(lo)).clamp(0.0, 1.0);
+        if cover == 0.0 {
+            continue;
+        }
+        let t = (x - (a as f64 - 1.0)) / ((b - a + 2) as f64);
+        let bg = bg0 + (bg1 - bg0) * t;
+        let val = p.at(along_rows, line, q) - bg;
+        sw += cover * val;
+        sx += cover * val * x;
+    }
+    (sw > 0.0).then(|| sx / sw)
+}
