@@ -72,7 +72,10 @@ pub fn json(cal: &Calibration) -> Value {
         }
         doc.insert("laser_plane".into(), Value::Object(m));
     }
-    if let Some(scan) = &cal.scan {
+    if let Some(Err(e)) = &cal.scan {
+        doc.insert("sphere_error".into(), json!(e));
+    }
+    if let Some(Ok(scan)) = &cal.scan {
         let s = &scan.sphere;
         let c = s.center_mm;
         let mut m = Map::new();

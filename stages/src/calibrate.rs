@@ -83,7 +83,8 @@ pub struct Calibration {
     pub plane_alone: Option<laser_plane::Fit>,
     /// The final, jointly refined calibration.
     pub refined: Refined,
-    pub scan: Option<Scan>,
+    /// The scan, or why it could not be evaluated (the calibration itself stands).
+    pub scan: Option<std::result::Result<Scan, String>>,
     pub poses: Vec<PoseResult>,
     pub warnings: Vec<String>,
 }
@@ -291,15 +292,9 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         poses[slot].reprojection_rms_px = Some(refined.view_rms_px[k]);
     }
     let scan = match (&session.scan, &refined.plane, &refined.hand_eye) {
-        (Some(frames), Some((n, d)), Some(x)) => Some(run_scan(
-            session,
-            frames,
-            &refined.camera,
-            n,
-            *d,
-            x,
-            params,
-        )?),
+        (Some(frames), Some((n, d)), Some(x)) => Some(
+            run_scan(session, frames, &refined.camera, n, *d, x, params).map_err(|e| e.to_string()),
+        ),
         _ => None,
     };
     Ok(Calibration {
@@ -379,8 +374,27 @@ fn run_scan(
         .iter()
         .flat_map(|p| p.base_mm.iter().copied())
         .collect();
+    if let Ok(path) = std::env::var("ROBOCAL_DEBUG_CLOUD") {
+        let text: String = all
+            .iter()
+            .map(|p| format!("{} {} {}\n", p.x, p.y, p.z))
+            .collect();
+        let _ = std::fs::write(path, text);
+    }
     let certified = meta.reference.as_ref().map(|r| r.diameter_mm);
-    let sphere = sphere_fit::fit(&all, certified, &params.sphere_fit)?;
+    let seen: Vec<sphere_fit::Seen> = points
+        .iter()
+        .flat_map(|f| {
+            std::iter::repeat_n(
+                sphere_fit::Seen {
+                    camera_mm: f.camera_base_mm,
+                    sheet_normal: f.sheet_normal_base,
+                },
+                f.base_mm.len(),
+            )
+        })
+        .collect();
+    let sphere = sphere_fit::fit(&all, Some(&seen), certified, &params.sphere_fit)?;
     Ok(Scan {
         frames: frames.len(),
         frames_without_stripe,

@@ -15,6 +15,10 @@ pub struct FramePoints {
     pub frame: usize,
     /// In the base frame, mm.
     pub base_mm: Vec<Point3<f64>>,
+    /// Where the camera was (base frame, mm) and the laser plane's normal in the base frame:
+    /// the geometry of every point of this frame.
+    pub camera_base_mm: Point3<f64>,
+    pub sheet_normal_base: Vector3<f64>,
 }
 
 /// Maps one frame's stripe pixels to the base frame.
@@ -34,5 +38,10 @@ pub fn transform(
             base_mm.push(t * p_c);
         }
     }
-    Ok(FramePoints { frame, base_mm })
+    Ok(FramePoints {
+        frame,
+        base_mm,
+        camera_base_mm: t * Point3::origin(),
+        sheet_normal_base: t.rotation * normal,
+    })
 }

@@ -1,12 +1,18 @@
 //! Stage `sphere_fit`: the reference sphere from the scan's point cloud.
 //!
-//! 1. **Start.** Random samples of 4 points give algebraic spheres
-//!    (`|p|² + D·p + E = 0`, linear); the one that explains most points within a tolerance — and,
-//!    with a certificate, has about its diameter — wins. Table points, which lie on a plane, are
-//!    thereby rejected.
+//! 1. **Start.** The table is removed first: the plane that random triples of points find
+//!    holding the most points (when it holds a fifth of them or more). Then random samples of
+//!    4 nearby points (a seed and three of its neighbours within a sphere's diameter, from a
+//!    kiddo k-d tree) give algebraic spheres (`|p|² + D·p + E = 0`, linear); the one that
+//!    explains most points within a tolerance — and, with a certificate, has about its
+//!    diameter — wins.
 //! 2. **Geometric least squares** of the radial residuals `|p − c| − r` over the inliers,
 //!    with points beyond 3 robust sigmas dropped, repeated.
-//! 3. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
+//! 3. **Geometry cut.** Where the sheet meets the sphere at a grazing angle, or the camera
+//!    sees the surface at a grazing angle, the stripe's profile is stretched and skewed by the
+//!    curvature (its light falls off with the cosine of incidence across its width), and its
+//!    centre no longer marks the sheet's centre: such points are dropped, and the fit repeated.
+//! 4. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
 //!    form error PF = range of the radial residuals, RMS of the residuals; standard deviations of
 //!    the centre and diameter from the fit.
 
@@ -27,6 +33,10 @@ pub struct Params {
     pub samples: usize,
     /// With a certificate, start spheres must be within this fraction of its diameter.
     pub diameter_tolerance: f64,
+    /// Smallest angle between the laser sheet and the sphere's surface at a kept point, degrees.
+    pub min_sheet_angle_deg: f64,
+    /// Largest angle between the viewing ray and the surface normal at a kept point, degrees.
+    pub max_view_angle_deg: f64,
 }
 
 impl Default for Params {
@@ -36,6 +46,8 @@ impl Default for Params {
             trim_sigmas: 3.0,
             samples: 500,
             diameter_tolerance: 0.1,
+            min_sheet_angle_deg: 45.0,
+            max_view_angle_deg: 60.0,
         }
     }
 }
@@ -118,8 +130,81 @@ impl Rng {
     }
 }
 
-/// Fits the sphere; `certified_mm` is the reference diameter when the session has one.
-pub fn fit(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params) -> Result<Fit> {
+/// The points off the dominant plane (the table), when a plane holds a fifth of them or more.
+fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<Point3<f64>> {
+    let mut best: Option<(usize, Vector3<f64>, f64)> = None;
+    for _ in 0..200 {
+        let (a, b, c) = (
+            points[rng.below(points.len())],
+            points[rng.below(points.len())],
+            points[rng.below(points.len())],
+        );
+        let n = (b - a).cross(&(c - a));
+        if n.norm() < 1e-9 {
+            continue;
+        }
+        let n = n.normalize();
+        let d = -n.dot(&a.coords);
+        let count = points
+            .iter()
+            .filter(|p| (n.dot(&p.coords) + d).abs() < params.start_tolerance_mm)
+            .count();
+        if best.is_none_or(|b| count > b.0) {
+            best = Some((count, n, d));
+        }
+    }
+    match best {
+        Some((count, n, d)) if count * 5 >= points.len() => points
+            .iter()
+            .filter(|p| (n.dot(&p.coords) + d).abs() >= 3.0 * params.start_tolerance_mm)
+            .copied()
+            .collect(),
+        _ => points.to_vec(),
+    }
+}
+
+/// The geometry a scan point was measured with (base frame).
+#[derive(Debug, Clone, Copy)]
+pub struct Seen {
+    pub camera_mm: Point3<f64>,
+    pub sheet_normal: Vector3<f64>,
+}
+
+/// Fits the sphere; `certified_mm` is the reference diameter when the session has one, and
+/// `seen` (one per point) enables the geometry cut.
+pub fn fit(
+    points: &[Point3<f64>],
+    seen: Option<&[Seen]>,
+    certified_mm: Option<f64>,
+    params: &Params,
+) -> Result<Fit> {
+    let first = fit_points(points, certified_mm, params)?;
+    let Some(seen) = seen else { return Ok(first) };
+    let c = first.center_mm;
+    let (min_sheet, max_view) = (
+        params.min_sheet_angle_deg.to_radians(),
+        params.max_view_angle_deg.to_radians(),
+    );
+    let kept: Vec<Point3<f64>> = points
+        .iter()
+        .zip(seen)
+        .filter(|(p, g)| {
+            let n = (*p - c).normalize();
+            let sheet = n.dot(&g.sheet_normal.normalize()).abs().min(1.0).acos();
+            let view = n
+                .dot(&(g.camera_mm - *p).normalize())
+                .clamp(-1.0, 1.0)
+                .acos();
+            sheet >= min_sheet && view <= max_view
+        })
+        .map(|(p, _)| *p)
+        .collect();
+    let mut f = fit_points(&kept, certified_mm, params)?;
+    f.points = points.len();
+    Ok(f)
+}
+
+fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params) -> Result<Fit> {
     if points.len() < 10 {
         return Err(degenerate(format!(
             "{} scan points; the sphere needs at least 10 (out of view, or the laser off?)",
@@ -127,9 +212,27 @@ pub fn fit(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params) -
         )));
     }
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+    let candidates = without_table(points, params, &mut rng);
+    let coords: Vec<[f64; 3]> = candidates.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&coords)
+        .map_err(|e| degenerate(format!("k-d tree: {e:?}")))?;
+    let reach = certified_mm.unwrap_or(50.0);
     let mut best: Option<(usize, Point3<f64>, f64)> = None;
     for _ in 0..params.samples {
-        let s: Vec<Point3<f64>> = (0..4).map(|_| points[rng.below(points.len())]).collect();
+        let seed = candidates[rng.below(candidates.len())];
+        let near: Vec<usize> = tree
+            .query(&[seed.x, seed.y, seed.z])
+            .within::<kiddo::SquaredEuclidean<f64>>(reach * reach)
+            .unsorted()
+            .execute()
+            .into_iter()
+            .map(|r| r.item as usize)
+            .collect();
+        if near.len() < 4 {
+            continue;
+        }
+        let mut s = vec![seed];
+        s.extend((0..3).map(|_| candidates[near[rng.below(near.len())]]));
         let Some((c, r)) = algebraic(&s) else {
             continue;
         };

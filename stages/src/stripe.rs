@@ -191,7 +191,41 @@ fn orientation(p: &Plane<'_>) -> Option<bool> {
     Some(angle.sin().abs() > angle.cos().abs())
 }
 
-/// One profile's peak: (line, index of the peak, peak value).
+/// The best ridge of one line: index and response `I(k) − (I(k−w) + I(k+w))/2`, which answers
+/// a narrow stripe fully, a step (a circle's or the sphere's edge) by half its height at most,
+/// and broad shading hardly at all.
+fn ridge(p: &Plane<'_>, along_rows: bool, line: usize, w: usize) -> (usize, f64) {
+    let (_, len) = p.lines(along_rows);
+    let mut best = (0usize, f64::MIN);
+    for k in w..len.saturating_sub(w) {
+        let r = p.at(along_rows, line, k)
+            - 0.5 * (p.at(along_rows, line, k - w) + p.at(along_rows, line, k + w));
+        if r > best.1 {
+            best = (k, r);
+        }
+    }
+    best
+}
+
+/// Full width at half height above the local background, in pixels.
+fn fwhm(p: &Plane<'_>, along_rows: bool, line: usize, k: usize, w: usize) -> f64 {
+    let (_, len) = p.lines(along_rows);
+    let bg = p.at(along_rows, line, k.saturating_sub(w)).min(p.at(
+        along_rows,
+        line,
+        (k + w).min(len - 1),
+    ));
+    let half = bg + 0.5 * (p.at(along_rows, line, k) - bg);
+    let (mut a, mut b) = (k, k);
+    while a > 0 && k - a < 3 * w && p.at(along_rows, line, a - 1) > half {
+        a -= 1;
+    }
+    while b + 1 < len && b - k < 3 * w && p.at(along_rows, line, b + 1) > half {
+        b += 1;
+    }
+    (b - a + 1) as f64
+}
+
 fn measure(
     p: &Plane<'_>,
     along_rows: bool,
@@ -200,72 +234,57 @@ fn measure(
     local_background: Option<()>,
 ) -> std::result::Result<Centres, String> {
     let (n_lines, len) = p.lines(along_rows);
-    // Noise of the laser image: MAD of horizontal differences.
+    // Noise of the image: MAD of neighbour differences.
     let diffs: Vec<f64> = p
         .data
         .windows(2)
         .step_by(7)
         .map(|d| (d[1] - d[0]).abs())
         .collect();
-    let noise = percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt();
-    let mut peaks = Vec::new();
-    for line in 0..n_lines {
-        let mut best = (0usize, f64::MIN);
-        for k in 0..len {
-            let v = p.at(along_rows, line, k);
-            if v > best.1 {
-                best = (k, v);
-            }
-        }
-        peaks.push(best);
-    }
-    let typical = percentile(peaks.iter().map(|b| b.1).collect(), 0.75);
-    if !(typical > params.min_snr * noise.max(1e-9)) {
+    let noise = (percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt()).max(1e-9);
+    // First pass with a generous ridge half-width, to find the stripe and its width.
+    let w0 = 6;
+    let first: Vec<(usize, f64)> = (0..n_lines).map(|l| ridge(p, along_rows, l, w0)).collect();
+    let typical = percentile(first.iter().map(|b| b.1).collect(), 0.75);
+    if !(typical > params.min_snr * noise) {
         return Err("no laser stripe in the image (laser off?)".into());
     }
-    // Profile width from the strongest profiles: second moment above half maximum ×
-    // the Gaussian correction is crude; use the full width at half maximum instead.
-    let mut widths = Vec::new();
-    for (line, &(k, v)) in peaks.iter().enumerate() {
-        if v < 0.8 * typical {
-            continue;
-        }
-        let half = v / 2.0;
-        let (mut a, mut b) = (k, k);
-        while a > 0 && p.at(along_rows, line, a - 1) > half {
-            a -= 1;
-        }
-        while b + 1 < len && p.at(along_rows, line, b + 1) > half {
-            b += 1;
-        }
-        widths.push((b - a + 1) as f64 / 2.3548);
-    }
+    let widths: Vec<f64> = first
+        .iter()
+        .enumerate()
+        .filter(|(_, b)| b.1 > 0.8 * typical)
+        .map(|(l, b)| fwhm(p, along_rows, l, b.0, w0) / 2.3548)
+        .collect();
     let sigma = percentile(widths, 0.5).max(0.5);
+    let w = ((2.5 * sigma).ceil() as usize).max(2);
     let half = (params.window_sigmas * sigma).ceil() as usize + 1;
     let mut out = Vec::new();
-    for (line, &(k, v)) in peaks.iter().enumerate() {
-        if v < params.min_peak * typical || v < params.min_snr * noise {
+    for line in 0..n_lines {
+        let (k, r) = ridge(p, along_rows, line, w);
+        if r < params.min_peak * typical || r < params.min_snr * noise {
             continue;
         }
-        let Some(c) = centroid(
-            p,
-            along_rows,
-            line,
-            k as f64,
-            half,
-            local_background.is_some(),
-        ) else {
+        // The profile must be as wide as the stripe: not a circle, not an edge.
+        let width = fwhm(p, along_rows, line, k, w) / 2.3548;
+        if !(width > 0.5 * sigma && width < 2.0 * sigma) {
+            continue;
+        }
+        let local = local_background.is_some();
+        let Some(c) = centroid(p, along_rows, line, k as f64, half, local) else {
             continue;
         };
-        let Some(c) = centroid(p, along_rows, line, c, half, local_background.is_some()) else {
+        let Some(c) = centroid(p, along_rows, line, c, half, local) else {
             continue;
         };
+        if (c - k as f64).abs() > 1.5 {
+            continue;
+        }
         let (lo, hi) = (
             (c - half as f64).floor() as usize,
             (c + half as f64).ceil() as usize,
         );
         if let Some(e) = edge {
-            let touches = (lo..=hi.min(len - 1)).any(|q| {
+            let touches = (lo.saturating_sub(1)..=(hi + 1).min(len - 1)).any(|q| {
                 let idx = if along_rows {
                     line * p.w + q
                 } else {

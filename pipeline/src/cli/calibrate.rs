@@ -120,7 +120,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 .unwrap_or_default()
         );
     }
-    if let Some(scan) = &cal.scan {
+    if let Some(Err(e)) = &cal.scan {
+        println!("  sphere   not measured: {e}");
+    }
+    if let Some(Ok(scan)) = &cal.scan {
         let s = &scan.sphere;
         println!(
             "  sphere   centre [{:.4}, {:.4}, {:.4}] mm, diameter {:.4} mm{}, PF {:.4} mm, RMS {:.4} mm ({} points)",
