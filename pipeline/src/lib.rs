@@ -3,4 +3,5 @@
 //! same code in-process.
 
 pub mod cli;
+pub mod evaluate;
 pub mod report;

@@ -87,6 +87,11 @@ pub struct Calibration {
     pub scan: Option<std::result::Result<Scan, String>>,
     pub poses: Vec<PoseResult>,
     pub warnings: Vec<String>,
+    /// What the solvers saw, per used view: raw circle centroids, kept stripe centres, and
+    /// the robot's T_B←H.
+    pub views: Vec<ViewObs>,
+    pub stripes: Vec<Vec<Vector2<f64>>>,
+    pub robot: Option<Vec<Iso3>>,
 }
 
 impl Calibration {
@@ -308,6 +313,9 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         refined,
         poses,
         warnings,
+        views,
+        stripes,
+        robot,
     })
 }
 

@@ -15,6 +15,10 @@ pub struct FramePoints {
     pub frame: usize,
     /// In the base frame, mm.
     pub base_mm: Vec<Point3<f64>>,
+    /// The stripe pixel of each point.
+    pub pixels: Vec<Vector2<f64>>,
+    /// T_B←C of the frame (T_i·X).
+    pub pose_base_cam: Iso3,
     /// Where the camera was (base frame, mm) and the laser plane's normal in the base frame:
     /// the geometry of every point of this frame.
     pub camera_base_mm: Point3<f64>,
@@ -33,14 +37,18 @@ pub fn transform(
 ) -> Result<FramePoints> {
     let t = pose_base_flange * hand_eye;
     let mut base_mm = Vec::with_capacity(pixels.len());
+    let mut kept = Vec::with_capacity(pixels.len());
     for &q in pixels {
         if let Some(p_c) = intersect(camera, normal, d_mm, q)? {
             base_mm.push(t * p_c);
+            kept.push(q);
         }
     }
     Ok(FramePoints {
         frame,
         base_mm,
+        pixels: kept,
+        pose_base_cam: t,
         camera_base_mm: t * Point3::origin(),
         sheet_normal_base: t.rotation * normal,
     })

@@ -250,15 +250,14 @@ fn degenerate(stage: &'static str, reason: impl Into<String>) -> Error {
     }
 }
 
-/// Solves the joint problem. `fix_camera` keeps the camera at its start (the hand–eye
-/// refinement); stripes are used when `start.plane` is given.
-pub fn refine(
-    obs: Observations<'_>,
+/// The problem, its start vector and which parameters are held.
+fn build<'a>(
+    obs: Observations<'a>,
     start: &Start,
     params: &Params,
     fix_camera: bool,
     stage: &'static str,
-) -> Result<Refined> {
+) -> Result<(Problem<'a>, Vec<f64>, Vec<bool>)> {
     let n_views = obs.views.len();
     let robot = obs.robot.is_some();
     if robot && (start.hand_eye.is_none() || start.robot_world.is_none()) {
@@ -321,7 +320,7 @@ pub fn refine(
     for j in 0..CAMERA_LEN {
         fixed[j] = fix_camera || cam_fixed[j];
     }
-    let mut problem = Problem {
+    let problem = Problem {
         layout,
         obs,
         circles: obs.views.iter().map(|v| v.pixel.clone()).collect(),
@@ -334,6 +333,81 @@ pub fn refine(
         sigma_circle: 0.1,
         sigma_stripe: 0.1,
     };
+    Ok((problem, x0, fixed))
+}
+
+/// The Cramér–Rao bound of the joint model at `truth`: the covariance `(JᵀWJ)⁻¹` of the
+/// estimates for circle centres with noise `sigma_circle_px` (each coordinate) and stripe
+/// centres with noise `sigma_stripe_px` (across the stripe), observed where `obs` says.
+pub fn bound(
+    obs: Observations<'_>,
+    truth: &Start,
+    params: &Params,
+    sigma_circle_px: f64,
+    sigma_stripe_px: f64,
+) -> Result<Bound> {
+    let (mut problem, x0, fixed) = build(obs, truth, params, false, "bound")?;
+    problem.sigma_circle = sigma_circle_px;
+    problem.sigma_stripe = sigma_stripe_px;
+    let s = lm::solve(
+        &problem,
+        &x0,
+        &fixed,
+        &lm::Options {
+            max_iterations: 0,
+            ..Default::default()
+        },
+    )
+    .map_err(|e| degenerate("bound", format!("singular at the truth ({e:?})")))?;
+    let n = problem.n_params();
+    let cov = s
+        .covariance_unit(n)
+        .ok_or_else(|| degenerate("bound", "singular information matrix"))?;
+    let l = problem.layout;
+    Ok(Bound {
+        x_index: l.robot.then(|| l.x()),
+        plane_index: l.plane.then(|| l.plane()),
+        full_cov: cov.clone(),
+        camera_cov: cov.view((0, 0), (CAMERA_LEN, CAMERA_LEN)).into_owned(),
+        hand_eye_cov: l
+            .robot
+            .then(|| cov.view((l.x(), l.x()), (12, 12)).into_owned()),
+        plane_cov: l
+            .plane
+            .then(|| cov.view((l.plane(), l.plane()), (3, 3)).into_owned()),
+        plane_basis: l.plane.then_some((problem.np.e1, problem.np.e2)),
+    })
+}
+
+/// Covariances of the bound, laid out as in [`Refined`].
+#[derive(Debug, Clone)]
+pub struct Bound {
+    /// The whole covariance; the camera at 0..8, X at `x_index..+6` (then Z), the plane
+    /// `[a, b, d]` at `plane_index..+3`.
+    pub full_cov: DMatrix<f64>,
+    pub x_index: Option<usize>,
+    pub plane_index: Option<usize>,
+    pub camera_cov: DMatrix<f64>,
+    /// `[X rot, X t, Z rot, Z t]`.
+    pub hand_eye_cov: Option<DMatrix<f64>>,
+    /// `[a, b, d]` in `plane_basis`.
+    pub plane_cov: Option<DMatrix<f64>>,
+    pub plane_basis: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+/// Solves the joint problem. `fix_camera` keeps the camera at its start (the hand–eye
+/// refinement); stripes are used when `start.plane` is given.
+pub fn refine(
+    obs: Observations<'_>,
+    start: &Start,
+    params: &Params,
+    fix_camera: bool,
+    stage: &'static str,
+) -> Result<Refined> {
+    let n_views = obs.views.len();
+    let robot = obs.robot.is_some();
+    let (mut problem, x0, fixed) = build(obs, start, params, fix_camera, stage)?;
+    let use_plane = problem.layout.plane;
     let mut x = x0;
     let mut sol = None;
     for _round in 0..params.rounds.max(1) {

@@ -66,6 +66,8 @@ pub struct Fit {
     pub rms_mm: f64,
     pub inliers: usize,
     pub points: usize,
+    /// Indices (into the points given to [`fit`]) of the points the fit kept.
+    pub kept: Vec<usize>,
 }
 
 fn degenerate(reason: impl Into<String>) -> Error {
@@ -185,22 +187,22 @@ pub fn fit(
         params.min_sheet_angle_deg.to_radians(),
         params.max_view_angle_deg.to_radians(),
     );
-    let kept: Vec<Point3<f64>> = points
-        .iter()
-        .zip(seen)
-        .filter(|(p, g)| {
-            let n = (*p - c).normalize();
+    let cut: Vec<usize> = (0..points.len())
+        .filter(|&k| {
+            let (p, g) = (points[k], seen[k]);
+            let n = (p - c).normalize();
             let sheet = n.dot(&g.sheet_normal.normalize()).abs().min(1.0).acos();
             let view = n
-                .dot(&(g.camera_mm - *p).normalize())
+                .dot(&(g.camera_mm - p).normalize())
                 .clamp(-1.0, 1.0)
                 .acos();
             sheet >= min_sheet && view <= max_view
         })
-        .map(|(p, _)| *p)
         .collect();
+    let kept: Vec<Point3<f64>> = cut.iter().map(|&k| points[k]).collect();
     let mut f = fit_points(&kept, certified_mm, params)?;
     f.points = points.len();
+    f.kept = f.kept.iter().map(|&k| cut[k]).collect();
     Ok(f)
 }
 
@@ -252,11 +254,10 @@ fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params
     let (_, c0, r0) = best.ok_or_else(|| {
         degenerate("no sphere explains the scan points (the sphere is out of view?)")
     })?;
-    let mut inl: Vec<Point3<f64>> = points
-        .iter()
-        .filter(|p| ((*p - c0).norm() - r0).abs() < params.start_tolerance_mm * 3.0)
-        .copied()
+    let mut idx: Vec<usize> = (0..points.len())
+        .filter(|&k| ((points[k] - c0).norm() - r0).abs() < params.start_tolerance_mm * 3.0)
         .collect();
+    let mut inl: Vec<Point3<f64>> = idx.iter().map(|&k| points[k]).collect();
     let mut x = vec![c0.x, c0.y, c0.z, r0];
     let mut sol = None;
     for _ in 0..4 {
@@ -285,14 +286,12 @@ fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params
             .collect();
         inl_res.sort_by(f64::total_cmp);
         let sigma = 1.4826 * inl_res[inl_res.len() / 2];
-        let next: Vec<Point3<f64>> = points
-            .iter()
-            .zip(&res)
-            .filter(|(_, r)| r.abs() <= params.trim_sigmas * sigma.max(1e-9))
-            .map(|(p, _)| *p)
+        let next: Vec<usize> = (0..points.len())
+            .filter(|&k| res[k].abs() <= params.trim_sigmas * sigma.max(1e-9))
             .collect();
-        let stable = next.len() == inl.len();
-        inl = next;
+        let stable = next == idx;
+        idx = next;
+        inl = idx.iter().map(|&k| points[k]).collect();
         sol = Some(s);
         if stable {
             break;
@@ -320,6 +319,45 @@ fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params
         pf_mm: pf,
         rms_mm: rms,
         inliers: inl.len(),
+        kept: idx,
         points: points.len(),
     })
+}
+
+/// How the fitted sphere moves with the calibration: `G = ∂(centre, radius)/∂θ` (4 × p) for
+/// points that are a function of parameters θ, by central differences of the points and the
+/// linearised geometric fit, and `(JᵀJ)⁻¹` of the fit (4 × 4), so that
+/// `Cov(centre, radius) = G·Σθ·Gᵀ + σ²·(JᵀJ)⁻¹` for point noise σ along the radius.
+pub fn sensitivity(
+    points_at: &dyn Fn(&[f64]) -> Vec<Point3<f64>>,
+    theta: &[f64],
+    steps: &[f64],
+    center: &Point3<f64>,
+) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let p0 = points_at(theta);
+    let n = p0.len();
+    let normals: Vec<Vector3<f64>> = p0.iter().map(|p| (p - center).normalize()).collect();
+    let mut js = DMatrix::zeros(n, 4);
+    for (k, u) in normals.iter().enumerate() {
+        js[(k, 0)] = -u.x;
+        js[(k, 1)] = -u.y;
+        js[(k, 2)] = -u.z;
+        js[(k, 3)] = -1.0;
+    }
+    let jtj_inv = (js.transpose() * &js).try_inverse()?;
+    let mut dr = DMatrix::zeros(n, theta.len());
+    let mut t = theta.to_vec();
+    for j in 0..theta.len() {
+        let h = steps[j];
+        t[j] = theta[j] + h;
+        let pp = points_at(&t);
+        t[j] = theta[j] - h;
+        let pm = points_at(&t);
+        t[j] = theta[j];
+        for k in 0..n {
+            dr[(k, j)] = normals[k].dot(&((pp[k] - pm[k]) / (2.0 * h)));
+        }
+    }
+    let g = -(&jtj_inv * js.transpose() * dr);
+    Some((g, jtj_inv))
 }

@@ -3,6 +3,7 @@
 mod calibrate;
 mod check;
 mod demo;
+mod evaluate;
 mod simulate;
 
 use std::process::ExitCode;
@@ -27,6 +28,9 @@ pub enum Command {
     Demo(demo::Args),
     /// Calibrate one session: camera, X, Z, laser plane and the reference sphere.
     Calibrate(calibrate::Args),
+    /// Simulate sessions of a preset, calibrate and score them against their truth and the
+    /// Cramér–Rao bound.
+    Evaluate(evaluate::Args),
     /// Check session directories against robocal-session/1 and report every problem.
     Check(check::Args),
 }
@@ -36,6 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Simulate(a) => simulate::run(a),
         Command::Check(a) => check::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
         Command::Demo(a) => demo::run(a),
     }
 }

@@ -1,0 +1,121 @@
+//! `robocal evaluate --preset NAME --seeds N`: simulate N sessions of a preset (seeds
+//! `first-seed…`), calibrate each, score it against its truth, and print for every parameter
+//! the mean and RMS error, the Cramér–Rao bound of the joint model at the detector's measured
+//! noise, RMS error / bound, and how honest the reported standard deviations are (mean
+//! normalised squared error; 1 is honest).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use robocal_datasets::preset::Cell;
+use robocal_datasets::simulate::{Options, write_session};
+use robocal_stages::calibrate::{Params, calibrate};
+use robocal_stages::session::Session;
+use robocal_stages::session::truth::Truth;
+
+use crate::evaluate::{Score, score};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// A built-in cell: paper or wide.
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// Number of simulated sessions.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    #[arg(long, default_value_t = 1)]
+    pub first_seed: u64,
+    /// Calibration poses per session.
+    #[arg(long, default_value_t = 8)]
+    pub poses: usize,
+    /// Keep the simulated sessions here (default: a temporary directory, removed after).
+    #[arg(long)]
+    pub keep: Option<PathBuf>,
+}
+
+pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    let cell = Cell::preset(&a.preset)?;
+    let tmp = tempfile::tempdir()?;
+    let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
+    let mut scores: Vec<Score> = Vec::new();
+    for seed in a.first_seed..a.first_seed + a.seeds {
+        let mut opts = Options::new(seed);
+        opts.poses = a.poses;
+        opts.station = format!("{}-seed{seed}", a.preset);
+        let dir = write_session(&cell, &opts, &root)
+            .with_context(|| format!("simulating seed {seed}"))?;
+        let session = Session::read(&dir)?;
+        let cal =
+            calibrate(&session, &Params::default()).with_context(|| format!("seed {seed}"))?;
+        let truth = Truth::read(&dir.join("truth.yaml"))?;
+        let s = score(&cal, &truth).map_err(anyhow::Error::msg)?;
+        eprintln!(
+            "seed {seed}: circle noise {:.4} px, stripe noise {:.4} px, scan noise {:.4} mm; {}",
+            s.circle_noise_px,
+            s.stripe_noise_px.unwrap_or(f64::NAN),
+            s.scan_noise_mm.unwrap_or(f64::NAN),
+            s.figures
+                .iter()
+                .map(|f| format!("{} {:.3e}", f.name, f.error))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        scores.push(s);
+    }
+    print_table(&a.preset, &scores);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let v: Vec<f64> = v.collect();
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn print_table(preset: &str, scores: &[Score]) {
+    let n = scores.len();
+    println!(
+        "preset {preset}, {n} seeds; detector noise: circles {:.4} px, stripes {:.4} px, scan {:.4} mm (RMS, against the truth)",
+        mean(scores.iter().map(|s| s.circle_noise_px)),
+        mean(scores.iter().filter_map(|s| s.stripe_noise_px)),
+        mean(scores.iter().filter_map(|s| s.scan_noise_mm)),
+    );
+    println!("| parameter | unit | mean error | RMS error | bound | RMS / bound | reported sd |");
+    println!("|---|---|---|---|---|---|---|");
+    let Some(first) = scores.first() else { return };
+    for (i, f) in first.figures.iter().enumerate() {
+        let errs: Vec<f64> = scores
+            .iter()
+            .filter_map(|s| s.figures.get(i))
+            .map(|g| g.error)
+            .collect();
+        let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len() as f64).sqrt();
+        let bound = mean(
+            scores
+                .iter()
+                .filter_map(|s| s.figures.get(i))
+                .map(|g| g.bound),
+        );
+        let rep = mean(
+            scores
+                .iter()
+                .filter_map(|s| s.figures.get(i))
+                .filter_map(|g| g.reported),
+        );
+        println!(
+            "| {} | {} | {:.3e} | {:.3e} | {:.3e} | {:.2} | {:.3e} |",
+            f.name,
+            f.unit,
+            mean(errs.iter().copied()),
+            rms,
+            bound,
+            rms / bound,
+            rep
+        );
+    }
+    println!(
+        "mean normalised squared error with the reported covariance: X {:.2}, laser plane {:.2} (1 is honest)",
+        mean(scores.iter().filter_map(|s| s.nse_hand_eye)),
+        mean(scores.iter().filter_map(|s| s.nse_plane)),
+    );
+}
