@@ -2,4 +2,5 @@
 
 mod rct;
 mod session_reader;
+mod solvers;
 mod zhang;

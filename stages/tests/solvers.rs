@@ -1,0 +1,382 @@
+//! The solvers on exact synthetic data (truth to ~1e-9), on noisy data (against the noise)
+//! and on degenerate input (an error that says why).
+
+use nalgebra::{Point3, Vector2, Vector3};
+use robocal_stages::camera::{Camera, Distortion, Intrinsics};
+use robocal_stages::centroid_bias;
+use robocal_stages::extrinsics::{self, ViewObs};
+use robocal_stages::geometry::{Iso3, iso_from_rotvec, pose_difference};
+use robocal_stages::handeye;
+use robocal_stages::intrinsics;
+use robocal_stages::joint_refine::{self, Observations, Start};
+use robocal_stages::laser_plane;
+use robocal_stages::solve::params::DistortionModel;
+use robocal_stages::sphere_fit;
+
+const PITCH: f64 = 5.0;
+const RADIUS: f64 = 1.25;
+
+fn camera() -> Camera {
+    Camera {
+        intrinsics: Intrinsics {
+            fu: 1271.65,
+            fv: 1322.52,
+            u0: 346.14,
+            v0: 262.60,
+        },
+        distortion: Distortion {
+            k1: -0.12,
+            k2: 0.05,
+            p1: 0.001,
+            p2: -0.0005,
+        },
+    }
+}
+
+fn hand_eye() -> Iso3 {
+    iso_from_rotvec(
+        Vector3::new(-0.3087, 0.2362, 3.0369),
+        Vector3::new(29.19, 5.37, 62.64),
+    )
+}
+
+fn robot_world() -> Iso3 {
+    iso_from_rotvec(
+        Vector3::new(std::f64::consts::PI, 0.0, 0.0),
+        Vector3::new(400.0, 0.0, -350.0),
+    )
+}
+
+fn plane() -> (Vector3<f64>, f64) {
+    (
+        Vector3::new(0.628974, -0.049198, 0.775868).normalize(),
+        -79.8728,
+    )
+}
+
+/// Board poses: the camera 110 mm from the board centre, tilted 15–35° about varied axes.
+fn board_poses(n: usize) -> Vec<Iso3> {
+    let centre = Vector3::new(4.0 * PITCH, 3.0 * PITCH, 0.0);
+    (0..n)
+        .map(|i| {
+            let az = i as f64 * 2.399963;
+            let tilt = (15.0 + 20.0 * (i as f64 / n.max(2) as f64)).to_radians();
+            let axis = Vector3::new(az.cos(), az.sin(), 0.0);
+            let roll = iso_from_rotvec(
+                Vector3::new(0.0, 0.0, 0.3 * (i as f64).sin()),
+                Vector3::zeros(),
+            );
+            let r = iso_from_rotvec(axis * tilt, Vector3::zeros()) * roll;
+            // p_c = R·(p_w − centre) + (0, 0, 110)
+            let rot = r.rotation;
+            Iso3::from_parts((Vector3::new(0.0, 0.0, 110.0) - rot * centre).into(), rot)
+        })
+        .collect()
+}
+
+fn grid() -> Vec<Vector2<f64>> {
+    (0..7)
+        .flat_map(|r| (0..9).map(move |c| Vector2::new(c as f64 * PITCH, r as f64 * PITCH)))
+        .collect()
+}
+
+/// Exact circle observations: the projected centre plus its perspective bias.
+fn views(cam: &Camera, poses: &[Iso3], with_bias: bool) -> Vec<ViewObs> {
+    poses
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let world = grid();
+            let pixel = world
+                .iter()
+                .map(|w| {
+                    let q = cam
+                        .project(&(a * Point3::new(w.x, w.y, 0.0)))
+                        .expect("in front");
+                    if with_bias {
+                        q + centroid_bias::offset(cam, a, *w, RADIUS).expect("in front")
+                    } else {
+                        q
+                    }
+                })
+                .collect();
+            ViewObs {
+                pose: i,
+                radius_mm: if with_bias {
+                    vec![RADIUS; world.len()]
+                } else {
+                    Vec::new()
+                },
+                world_mm: world,
+                pixel,
+            }
+        })
+        .collect()
+}
+
+/// Exact stripe pixels: points of the line where the plane cuts each board.
+fn stripes(cam: &Camera, poses: &[Iso3], (n, d): (Vector3<f64>, f64)) -> Vec<Vec<Vector2<f64>>> {
+    poses
+        .iter()
+        .map(|a| {
+            let m = a.rotation * Vector3::z();
+            let p0 = a.translation.vector;
+            let dir = n.cross(&m).normalize();
+            // A point on both planes: least-norm solution of [n; m]·p = [−d; m·p0].
+            let mat = nalgebra::Matrix2x3::from_rows(&[n.transpose(), m.transpose()]);
+            let rhs = nalgebra::Vector2::new(-d, m.dot(&p0));
+            let base = mat.transpose()
+                * (mat * mat.transpose()).try_inverse().expect("planes cross")
+                * rhs;
+            (-40..=40)
+                .filter_map(|k| cam.project(&Point3::from(base + dir * (k as f64 * 0.5))))
+                .filter(|q| q.x > 0.0 && q.x < 768.0 && q.y > 0.0 && q.y < 576.0)
+                .collect()
+        })
+        .collect()
+}
+
+fn rel(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1.0)
+}
+
+#[test]
+fn intrinsics_exact() {
+    let cam = camera();
+    let poses = board_poses(8);
+    for bias in [false, true] {
+        let v = views(&cam, &poses, bias);
+        let est = intrinsics::estimate(
+            &v,
+            &intrinsics::Params {
+                distortion: DistortionModel::K1K2P1P2,
+                centroid_bias: bias,
+            },
+        )
+        .expect("calibrates");
+        let (k, t) = (est.camera.intrinsics, cam.intrinsics);
+        let (d, dt) = (est.camera.distortion, cam.distortion);
+        // Exact data: relative 1e-9 on every parameter (distortion absolute, it is O(0.1)).
+        for (a, b) in [(k.fu, t.fu), (k.fv, t.fv), (k.u0, t.u0), (k.v0, t.v0)] {
+            assert!(rel(a, b) < 1e-9, "bias {bias}: {a} vs {b}");
+        }
+        for (a, b) in [(d.k1, dt.k1), (d.k2, dt.k2), (d.p1, dt.p1), (d.p2, dt.p2)] {
+            assert!((a - b).abs() < 1e-9, "bias {bias}: {a} vs {b}");
+        }
+        for (p, q) in est.poses.iter().zip(&poses) {
+            let (r, t) = pose_difference(p, q);
+            assert!(r < 1e-9 && t < 1e-7, "pose {r} rad {t} mm");
+        }
+    }
+}
+
+#[test]
+fn extrinsics_exact() {
+    let cam = camera();
+    let poses = board_poses(3);
+    for (v, a) in views(&cam, &poses, false).iter().zip(&poses) {
+        let p = extrinsics::estimate(&cam, v).expect("pose");
+        let (r, t) = pose_difference(&p, a);
+        // 1e-9 relative to the 110 mm stand-off.
+        assert!(r < 1e-9 && t < 1.1e-7, "{r} rad {t} mm");
+    }
+}
+
+fn robot_of(poses: &[Iso3]) -> Vec<Iso3> {
+    // Z = T_i·X·A_i  ⇒  T_i = Z·A_i⁻¹·X⁻¹.
+    poses
+        .iter()
+        .map(|a| robot_world() * a.inverse() * hand_eye().inverse())
+        .collect()
+}
+
+#[test]
+fn handeye_exact_and_joint_refine_exact() {
+    let cam = camera();
+    let poses = board_poses(8);
+    let robot = robot_of(&poses);
+    let (x, z) = handeye::linear(&robot, &poses, &handeye::Params::default()).expect("AX = ZB");
+    for (est, truth) in [(x, hand_eye()), (z, robot_world())] {
+        let (r, t) = pose_difference(&est, &truth);
+        assert!(r < 1e-9 && t < 1e-6, "linear: {r} rad {t} mm");
+    }
+    // Joint refinement from a perturbed start, with exact circles (bias included) and stripes.
+    let v = views(&cam, &poses, true);
+    let s = stripes(&cam, &poses, plane());
+    let mut start_cam = cam;
+    start_cam.intrinsics.fu *= 1.002;
+    start_cam.distortion.k1 += 0.01;
+    let nudge = iso_from_rotvec(
+        Vector3::new(0.002, -0.001, 0.001),
+        Vector3::new(0.3, -0.2, 0.1),
+    );
+    let (n, d) = plane();
+    let start = Start {
+        camera: start_cam,
+        hand_eye: Some(hand_eye() * nudge),
+        robot_world: Some(nudge * robot_world()),
+        poses: poses.clone(),
+        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
+    };
+    let obs = Observations {
+        views: &v,
+        stripes: &s,
+        robot: Some(&robot),
+    };
+    let r = joint_refine::refine(
+        obs,
+        &start,
+        &joint_refine::Params::default(),
+        false,
+        "joint_refine",
+    )
+    .expect("refines");
+    let (k, t) = (r.camera.intrinsics, cam.intrinsics);
+    for (a, b) in [(k.fu, t.fu), (k.fv, t.fv), (k.u0, t.u0), (k.v0, t.v0)] {
+        assert!(rel(a, b) < 1e-9, "{a} vs {b}");
+    }
+    for (est, truth) in [
+        (r.hand_eye.expect("X"), hand_eye()),
+        (r.robot_world.expect("Z"), robot_world()),
+    ] {
+        let (rr, tt) = pose_difference(&est, &truth);
+        assert!(rr < 1e-9 && tt < 1e-6, "joint: {rr} rad {tt} mm");
+    }
+    let (ne, de) = r.plane.expect("plane");
+    assert!(
+        (ne - n).norm() < 1e-9 && rel(de, d) < 1e-9,
+        "plane {ne} {de}"
+    );
+}
+
+#[test]
+fn laser_plane_exact_and_noisy() {
+    let cam = camera();
+    let poses = board_poses(6);
+    let s = stripes(&cam, &poses, plane());
+    let f = laser_plane::fit(&cam, &poses, &s, &laser_plane::Params::default()).expect("plane");
+    let (n, d) = plane();
+    assert!((f.normal - n).norm() < 1e-9 && rel(f.d_mm, d) < 1e-9 && f.fit_rms_mm < 1e-9);
+    // All poses the same: the lines are one line, the plane is undetermined.
+    let same = vec![poses[0]; 4];
+    let s1 = stripes(&cam, &same, plane());
+    let e = laser_plane::fit(&cam, &same, &s1, &laser_plane::Params::default())
+        .expect_err("degenerate");
+    assert!(e.to_string().contains("parallel"), "{e}");
+    // No stripe anywhere (laser off).
+    let none = vec![Vec::new(); poses.len()];
+    let e = laser_plane::fit(&cam, &poses, &none, &laser_plane::Params::default())
+        .expect_err("laser off");
+    assert!(e.to_string().contains("laser off"), "{e}");
+}
+
+#[test]
+fn handeye_degenerate_motion() {
+    let poses = board_poses(8);
+    let robot = robot_of(&poses);
+    let p = handeye::Params::default();
+    let e = handeye::linear(&robot[..2], &poses[..2], &p).expect_err("two poses");
+    assert!(e.to_string().contains("at least 3"), "{e}");
+    // Rotations all about one axis (the flange z axis), translations varied.
+    let one_axis: Vec<Iso3> = (0..6)
+        .map(|i| {
+            iso_from_rotvec(
+                Vector3::new(0.0, 0.0, 0.3 * i as f64),
+                Vector3::new(10.0 * i as f64, 5.0, 0.0),
+            )
+        })
+        .collect();
+    let cams: Vec<Iso3> = one_axis
+        .iter()
+        .map(|t| hand_eye().inverse() * t.inverse() * robot_world())
+        .collect();
+    let e = handeye::linear(&one_axis, &cams, &p).expect_err("one axis");
+    assert!(e.to_string().contains("parallel"), "{e}");
+    // Pure translations.
+    let shifted: Vec<Iso3> = (0..5)
+        .map(|i| {
+            iso_from_rotvec(
+                Vector3::zeros(),
+                Vector3::new(10.0 * i as f64, 0.0, 3.0 * i as f64),
+            )
+        })
+        .collect();
+    let e = handeye::linear(&shifted, &shifted, &p).expect_err("no rotation");
+    assert!(e.to_string().contains("too little rotation"), "{e}");
+}
+
+#[test]
+fn intrinsics_noisy_within_reported_uncertainty() {
+    let cam = camera();
+    let poses = board_poses(8);
+    let mut v = views(&cam, &poses, false);
+    // Deterministic pseudo-noise of 0.05 px (uniform, σ = 0.05).
+    let mut state = 12345u64;
+    let mut noise = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.05 * 12f64.sqrt()
+    };
+    for view in &mut v {
+        for p in &mut view.pixel {
+            *p += Vector2::new(noise(), noise());
+        }
+    }
+    let est = intrinsics::estimate(
+        &v,
+        &intrinsics::Params {
+            centroid_bias: false,
+            ..Default::default()
+        },
+    )
+    .expect("calibrates");
+    // The reprojection RMS (of the 2-D distance) recovers the noise: σ·√2·√((n − p)/n).
+    assert!(
+        (est.rms_px - 0.05 * 2f64.sqrt()).abs() < 0.005,
+        "rms {}",
+        est.rms_px
+    );
+    let (k, t) = (est.camera.intrinsics, cam.intrinsics);
+    for (j, (a, b)) in [(k.fu, t.fu), (k.fv, t.fv), (k.u0, t.u0), (k.v0, t.v0)]
+        .into_iter()
+        .enumerate()
+    {
+        // Four reported standard deviations: fails by chance 1 in 16 000 per parameter.
+        assert!(
+            (a - b).abs() < 4.0 * est.camera_sd[j],
+            "param {j}: {a} vs {b}, sd {}",
+            est.camera_sd[j]
+        );
+    }
+}
+
+#[test]
+fn sphere_fit_exact_with_table() {
+    let c = Point3::new(520.0, 10.0, -327.57);
+    let r = 22.4307;
+    let mut pts = Vec::new();
+    for i in 0..40 {
+        for j in 0..30 {
+            let (th, ph) = (0.1 + 1.2 * i as f64 / 40.0, j as f64 * 0.2);
+            pts.push(c + Vector3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()) * r);
+        }
+    }
+    // A table plane under the sphere, three times as many points.
+    for i in 0..3600 {
+        pts.push(Point3::new(
+            440.0 + (i % 60) as f64 * 3.0,
+            -80.0 + (i / 60) as f64 * 3.0,
+            c.z - r,
+        ));
+    }
+    let f =
+        sphere_fit::fit(&pts, None, Some(2.0 * r), &sphere_fit::Params::default()).expect("fits");
+    assert!((f.center_mm - c).norm() < 1e-9, "{:?}", f.center_mm);
+    assert!((f.diameter_mm - 2.0 * r).abs() < 1e-9);
+    assert!(f.ps_mm.expect("certified").abs() < 1e-9 && f.pf_mm < 1e-9);
+    // Too few points: an error that says so.
+    let e =
+        sphere_fit::fit(&pts[..5], None, None, &sphere_fit::Params::default()).expect_err("few");
+    assert!(e.to_string().contains("at least 10"), "{e}");
+}
