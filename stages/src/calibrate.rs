@@ -177,6 +177,22 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         }
         poses.push(r);
     }
+    if views.len() < crate::session::MIN_POSES {
+        let reasons: Vec<String> = poses
+            .iter()
+            .filter_map(|p| p.rejected.as_ref().map(|r| format!("pose {}: {r}", p.pose)))
+            .collect();
+        return Err(Error::Degenerate {
+            stage: "circles",
+            reason: format!(
+                "the board was identified in {} of {} views; a calibration needs at least {} ({})",
+                views.len(),
+                poses.len(),
+                crate::session::MIN_POSES,
+                reasons.join("; ")
+            ),
+        });
+    }
     let camera_alone = intrinsics::estimate(&views, &params.intrinsics)?;
     for (k, &slot) in used.iter().enumerate() {
         poses[slot].own_pose_cam_world = Some(camera_alone.poses[k]);

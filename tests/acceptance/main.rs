@@ -1,5 +1,6 @@
 //! End-to-end acceptance tests: one binary, a module per topic.
 
+mod calibration;
 mod cli;
 mod configs;
 mod shared_data;

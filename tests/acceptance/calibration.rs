@@ -1,0 +1,135 @@
+//! Simulated sessions calibrated end to end and scored against their truth and the
+//! Cramér–Rao bound; degenerate sessions refused with their reason.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use robocal::evaluate::score;
+use robocal_datasets::preset::Cell;
+use robocal_datasets::simulate::{Options, write_session};
+use robocal_stages::calibrate::{Params, calibrate};
+use robocal_stages::session::Session;
+use robocal_stages::session::truth::Truth;
+
+use crate::robocal;
+
+fn simulate(root: &Path, preset: &str, seed: u64) -> PathBuf {
+    let cell = Cell::preset(preset).expect("preset");
+    let mut opts = Options::new(seed);
+    opts.scan_frames = 30;
+    write_session(&cell, &opts, root).expect("simulates")
+}
+
+#[test]
+fn paper_session_within_its_bound() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = simulate(tmp.path(), "paper", 11);
+    let session = Session::read(&dir).expect("reads");
+    let cal = calibrate(&session, &Params::default()).expect("calibrates");
+    let truth = Truth::read(&dir.join("truth.yaml")).expect("truth");
+    let s = score(&cal, &truth).expect("scores");
+    for f in &s.figures {
+        eprintln!(
+            "{}: error {:.3e} {}, bound {:.3e}",
+            f.name, f.error, f.unit, f.bound
+        );
+        // A single session: the error of a 1-D estimate exceeds 4 bound sigmas with
+        // probability 6e-5, and the 2- and 3-D norms are compared with √trace, which is
+        // stricter still. The sphere is allowed 6: its measured RMS/bound is 1.6–1.9
+        // (residual stripe-centre bias on the curved surface).
+        let k = if f.name.starts_with("sphere") {
+            6.0
+        } else {
+            4.0
+        };
+        assert!(
+            f.error < k * f.bound,
+            "{}: {} > {k} × {}",
+            f.name,
+            f.error,
+            f.bound
+        );
+    }
+    assert_eq!(
+        s.figures.len(),
+        11,
+        "every parameter scored, the sphere included"
+    );
+    let json = robocal::report::json(&cal);
+    for key in [
+        "intrinsics",
+        "hand_eye",
+        "robot_world",
+        "laser_plane",
+        "sphere",
+        "poses",
+    ] {
+        assert!(json.get(key).is_some(), "JSON has {key}");
+    }
+    assert!(
+        json["poses"]
+            .as_array()
+            .is_some_and(|p| p.iter().all(|p| p["used"] == true))
+    );
+    assert_eq!(
+        robocal(&["calibrate", dir.to_str().expect("utf-8"), "--json"]),
+        ExitCode::SUCCESS
+    );
+}
+
+#[test]
+fn board_out_of_view_and_laser_off_are_refused_with_the_reason() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = simulate(tmp.path(), "paper", 12);
+    let session = Session::read(&dir).expect("reads");
+    // Laser off: the stripe images show the board only.
+    let laser_off = tmp.path().join("laser-off");
+    copy_dir(&dir, &laser_off);
+    for p in &session.poses {
+        let stripe = p.stripe_image.as_ref().expect("stripe image");
+        let rel = stripe.strip_prefix(&dir).expect("inside");
+        std::fs::copy(&p.board_image, laser_off.join(rel)).expect("copy");
+    }
+    let e = calibrate(
+        &Session::read(&laser_off).expect("reads"),
+        &Params::default(),
+    )
+    .expect_err("no laser plane");
+    assert!(e.to_string().contains("laser off"), "{e}");
+    // Board out of view: every board image blank.
+    let blank = tmp.path().join("blank");
+    copy_dir(&dir, &blank);
+    let grey = image::GrayImage::from_pixel(
+        session.meta.width,
+        session.meta.height,
+        image::Luma([128u8]),
+    );
+    for p in &session.poses {
+        let rel = p.board_image.strip_prefix(&dir).expect("inside");
+        grey.save(blank.join(rel)).expect("write png");
+    }
+    let e = calibrate(&Session::read(&blank).expect("reads"), &Params::default())
+        .expect_err("no board");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("identified in 0 of 8 views") && msg.contains("pose 0:"),
+        "{msg}"
+    );
+    assert_eq!(
+        robocal(&["calibrate", blank.to_str().expect("utf-8")]),
+        ExitCode::from(1)
+    );
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read dir") {
+        let e = e.expect("entry");
+        let target = to.join(e.file_name());
+        if e.file_type().expect("type").is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).expect("copy");
+        }
+    }
+}
