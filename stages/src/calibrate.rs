@@ -12,18 +12,19 @@ use nalgebra::Vector2;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
-use crate::circles::{self, Circle};
-use crate::cloud;
-use crate::decode;
-use crate::extrinsics::ViewObs;
+use crate::circles::{self, Circle, Circles};
+use crate::cloud::{self, Cloud};
+use crate::decode::{self, Decode};
+use crate::extrinsics::{self, Extrinsics, ViewObs};
 use crate::geometry::Iso3;
-use crate::handeye;
-use crate::intrinsics;
-use crate::joint_refine::{self, Observations, Refined, Start};
-use crate::laser_plane;
+use crate::handeye::{self, HandEye};
+use crate::intrinsics::{self, IntrinsicsStage};
+use crate::joint_refine::{self, JointRefine, Observations, Refined, Start};
+use crate::laser_plane::{self, LaserPlane};
 use crate::session::Session;
-use crate::sphere_fit;
-use crate::stripe;
+use crate::sphere_fit::{self, SphereFit};
+use crate::stage::Stage;
+use crate::stripe::{self, Stripe};
 use crate::{Error, Result};
 
 /// Parameters of every stage.
@@ -32,8 +33,10 @@ pub struct Params {
     pub decode: decode::Params,
     pub circles: circles::Params,
     pub intrinsics: intrinsics::Params,
+    pub extrinsics: extrinsics::Params,
     pub handeye: handeye::Params,
     pub stripe: stripe::Params,
+    pub cloud: cloud::Params,
     pub laser_plane: laser_plane::Params,
     pub joint_refine: joint_refine::Params,
     pub sphere_fit: sphere_fit::Params,
@@ -109,22 +112,47 @@ struct Detected {
 /// Runs the calibration stages on a session.
 pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     let meta = &session.meta;
+    let (w, h) = (meta.width, meta.height);
+    // decode → circles (→ stripe), pose by pose; each pose's images are dropped after.
     let detected: Vec<Detected> = session
         .poses
         .par_iter()
         .map(|p| -> Result<Detected> {
-            let img = decode::decode(&p.board_image, meta.width, meta.height, &params.decode)?;
-            let circles = circles::detect(&img.image, &meta.target, &params.circles);
+            let img = Decode::run(
+                &params.decode,
+                decode::Input {
+                    path: &p.board_image,
+                    width: w,
+                    height: h,
+                },
+            )?;
+            let circles = Circles::run(
+                &params.circles,
+                circles::Input {
+                    image: &img.image,
+                    target: &meta.target,
+                },
+            )?;
             let mut warnings = img.warnings;
             let stripe = match &p.stripe_image {
                 Some(path) if circles.is_ok() => {
-                    let s = decode::decode(path, meta.width, meta.height, &params.decode)?;
+                    let s = Decode::run(
+                        &params.decode,
+                        decode::Input {
+                            path,
+                            width: w,
+                            height: h,
+                        },
+                    )?;
                     warnings.extend(s.warnings);
-                    Some(stripe::extract_on_board(
-                        &s.image,
-                        &img.image,
+                    Some(Stripe::run(
                         &params.stripe,
-                    ))
+                        stripe::Input {
+                            stripe: &s.image,
+                            board: Some(&img.image),
+                            along_rows: true,
+                        },
+                    )?)
                 }
                 _ => None,
             };
@@ -193,11 +221,47 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
             ),
         });
     }
-    let camera_alone = intrinsics::estimate(&views, &params.intrinsics)?;
+    // intrinsics → extrinsics (each view's own pose, from the bias-corrected centres).
+    let camera_alone = IntrinsicsStage::run(&params.intrinsics, &views)?;
+    let corrected: Vec<ViewObs> = views
+        .iter()
+        .zip(&camera_alone.corrected)
+        .map(|(v, c)| ViewObs {
+            pixel: c.clone(),
+            radius_mm: Vec::new(),
+            ..v.clone()
+        })
+        .collect();
+    let own = Extrinsics::run(
+        &params.extrinsics,
+        extrinsics::Input {
+            camera: &camera_alone.camera,
+            views: &corrected,
+        },
+    )?;
     for (k, &slot) in used.iter().enumerate() {
-        poses[slot].own_pose_cam_world = Some(camera_alone.poses[k]);
+        poses[slot].own_pose_cam_world = Some(own[k]);
     }
-    // Robot poses of the used views.
+    // laser_plane, from the views' own poses.
+    let has_stripes = session.poses.iter().any(|p| p.stripe_image.is_some());
+    let plane_alone = if has_stripes {
+        Some(LaserPlane::run(
+            &params.laser_plane,
+            laser_plane::Input {
+                camera: &camera_alone.camera,
+                poses: &own,
+                stripes: &stripes,
+            },
+        )?)
+    } else {
+        None
+    };
+    let stripes: Vec<Vec<Vector2<f64>>> = match &plane_alone {
+        Some(f) => f.kept.clone(),
+        None => vec![Vec::new(); views.len()],
+    };
+    let plane_start = plane_alone.as_ref().map(|f| (f.normal, f.d_mm));
+    // handeye (robot sessions).
     let robot: Option<Vec<Iso3>> = if meta.robot.is_some() {
         let t: Option<Vec<Iso3>> = used
             .iter()
@@ -213,105 +277,60 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     } else {
         None
     };
-    let has_stripes = session.poses.iter().any(|p| p.stripe_image.is_some());
-    let plane_alone = if has_stripes {
-        Some(laser_plane::fit(
-            &camera_alone.camera,
-            &camera_alone.poses,
-            &stripes,
-            &params.laser_plane,
-        )?)
-    } else {
-        None
-    };
-    let stripes: Vec<Vec<Vector2<f64>>> = match &plane_alone {
-        Some(f) => f.kept.clone(),
-        None => vec![Vec::new(); views.len()],
-    };
-    let plane_start = plane_alone.as_ref().map(|f| (f.normal, f.d_mm));
-    let (linear, hand_eye_stage, start) = match &robot {
-        Some(t) => {
-            let (x, z) = handeye::linear(t, &camera_alone.poses, &params.handeye)?;
-            let start = Start {
-                camera: camera_alone.camera,
-                hand_eye: Some(x),
-                robot_world: Some(z),
-                poses: camera_alone.poses.clone(),
-                plane: None,
-            };
-            let no_stripes = vec![Vec::new(); views.len()];
-            let obs = Observations {
+    let target = &meta.target;
+    let board_centre_mm = nalgebra::Point3::new(
+        f64::from(target.cols - 1) * target.pitch_mm / 2.0,
+        f64::from(target.rows - 1) * target.pitch_mm / 2.0,
+        0.0,
+    );
+    let hand_eye = match &robot {
+        Some(t) => Some(HandEye::run(
+            &params.handeye,
+            handeye::Input {
+                camera: &camera_alone.camera,
+                camera_rms_px: camera_alone.rms_px,
                 views: &views,
-                stripes: &no_stripes,
-                robot: Some(t),
-            };
-            let he = joint_refine::refine(obs, &start, &params.joint_refine, true, "handeye")?;
-            let start = Start {
-                hand_eye: he.hand_eye,
-                robot_world: he.robot_world,
-                plane: plane_start,
-                ..start
-            };
-            (Some((x, z)), Some(he), start)
-        }
-        None => (
-            None,
-            None,
-            Start {
-                camera: camera_alone.camera,
-                hand_eye: None,
-                robot_world: None,
-                poses: camera_alone.poses.clone(),
-                plane: plane_start,
+                robot: t,
+                poses: &own,
+                board_centre_mm,
             },
-        ),
+        )?),
+        None => None,
     };
-    let obs = Observations {
-        views: &views,
-        stripes: &stripes,
-        robot: robot.as_deref(),
+    let start = Start {
+        camera: camera_alone.camera,
+        hand_eye: hand_eye.as_ref().and_then(|h| h.refined.hand_eye),
+        robot_world: hand_eye.as_ref().and_then(|h| h.refined.robot_world),
+        poses: own.clone(),
+        plane: plane_start,
     };
-    // The one-stage model trusts the robot's poses. When they disagree with the images far
-    // beyond the images' own noise (a real robot without kinematic calibration), that model
-    // would bend the camera and X, Z to absorb the robot's errors: then the camera is kept from
-    // the images, X and Z come from the pose-space refinement, and the result says so.
-    let mut robot_inaccurate = false;
-    let refined = match (&hand_eye_stage, &robot, &linear) {
-        (Some(he), Some(t), Some(lin))
-            if he.rms_px / camera_alone.rms_px.max(1e-12) > params.joint_refine.max_rms_ratio =>
-        {
-            robot_inaccurate = true;
-            let target = &meta.target;
-            let centre = nalgebra::Point3::new(
-                f64::from(target.cols - 1) * target.pitch_mm / 2.0,
-                f64::from(target.rows - 1) * target.pitch_mm / 2.0,
-                0.0,
-            );
-            let (x, z) = handeye::refine_pose_space(t, &camera_alone.poses, *lin, centre)?;
+    // joint_refine — unless the robot is too inaccurate for the one-stage model.
+    let robot_inaccurate = hand_eye.as_ref().is_some_and(|h| h.robot_inaccurate);
+    let refined = match &hand_eye {
+        Some(h) if h.robot_inaccurate => {
             warnings.push(format!(
                 "handeye: the robot's poses disagree with the images ({:.3} px RMS through the robot against {:.3} px for the camera alone); the camera is kept from intrinsics, X and Z are fitted in pose space, and joint_refine is skipped",
-                he.rms_px, camera_alone.rms_px
+                h.chain_rms_px, camera_alone.rms_px
             ));
-            let start = Start {
-                hand_eye: Some(x),
-                robot_world: Some(z),
-                ..start
-            };
-            let mut p = params.joint_refine.clone();
-            p.rounds = 1;
-            let mut r = joint_refine::refine(obs, &start, &p, true, "handeye")?;
-            // Report the pose-space X and Z, with the image-side uncertainty of the camera.
-            r.hand_eye = Some(x);
-            r.robot_world = Some(z);
-            r.poses = camera_alone.poses.clone();
-            r
+            h.refined.clone()
         }
-        _ => joint_refine::refine(obs, &start, &params.joint_refine, false, "joint_refine")?,
+        _ => JointRefine::run(
+            &params.joint_refine,
+            joint_refine::Input {
+                observations: Observations {
+                    views: &views,
+                    stripes: &stripes,
+                    robot: robot.as_deref(),
+                },
+                start: &start,
+            },
+        )?,
     };
     for (k, &slot) in used.iter().enumerate() {
         poses[slot].pose_cam_world = Some(refined.poses[k]);
         poses[slot].reprojection_rms_px = Some(refined.view_rms_px[k]);
     }
+    // cloud → sphere_fit (with a scan).
     let scan = match (&session.scan, &refined.plane, &refined.hand_eye) {
         (Some(frames), Some((n, d)), Some(x)) => Some(
             run_scan(session, frames, &refined.camera, n, *d, x, params).map_err(|e| e.to_string()),
@@ -320,39 +339,19 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     };
     Ok(Calibration {
         session_id: meta.session_id.clone(),
-        plane_alone,
-        scan,
         camera_alone,
-        linear,
-        hand_eye_stage,
+        linear: hand_eye.as_ref().map(|h| h.linear),
+        hand_eye_stage: hand_eye.map(|h| h.refined),
         robot_inaccurate,
+        plane_alone,
         refined,
+        scan,
         poses,
         warnings,
         views,
         stripes,
         robot,
     })
-}
-
-fn view_obs(pose: usize, circles: &[Circle], target: &crate::session::Target) -> ViewObs {
-    ViewObs {
-        pose,
-        world_mm: circles
-            .iter()
-            .map(|c| {
-                Vector2::new(
-                    f64::from(c.col) * target.pitch_mm,
-                    f64::from(c.row) * target.pitch_mm,
-                )
-            })
-            .collect(),
-        pixel: circles.iter().map(|c| c.pixel).collect(),
-        radius_mm: circles
-            .iter()
-            .map(|c| target.circle_diameter_mm(c.row, c.col) / 2.0)
-            .collect(),
-    }
 }
 
 fn run_scan(
@@ -369,21 +368,43 @@ fn run_scan(
     let per_frame: Vec<std::result::Result<cloud::FramePoints, (usize, String)>> = frames
         .par_iter()
         .map(|f| -> Result<_> {
-            let img = decode::decode(&f.image, meta.width, meta.height, &params.decode)?;
+            let img = Decode::run(
+                &params.decode,
+                decode::Input {
+                    path: &f.image,
+                    width: meta.width,
+                    height: meta.height,
+                },
+            )?;
             let t = session
                 .pose_base_flange(&f.robot)
                 .ok_or_else(|| Error::Degenerate {
                     stage: "cloud",
                     reason: format!("scan frame {} has no robot pose", f.index),
                 })?;
-            Ok(
-                match stripe::extract_scan(&img.image, along_rows, &params.stripe) {
-                    Ok(c) => Ok(cloud::transform(
-                        f.index, &c.pixels, camera, normal, d_mm, hand_eye, &t,
-                    )?),
-                    Err(e) => Err((f.index, e)),
+            let centres = Stripe::run(
+                &params.stripe,
+                stripe::Input {
+                    stripe: &img.image,
+                    board: None,
+                    along_rows,
                 },
-            )
+            )?;
+            Ok(match centres {
+                Ok(c) => Ok(Cloud::run(
+                    &params.cloud,
+                    cloud::Input {
+                        frame: f.index,
+                        pixels: &c.pixels,
+                        camera,
+                        normal,
+                        d_mm,
+                        hand_eye,
+                        pose_base_flange: &t,
+                    },
+                )?),
+                Err(e) => Err((f.index, e)),
+            })
         })
         .collect::<Result<_>>()?;
     let mut points = Vec::new();
@@ -418,11 +439,38 @@ fn run_scan(
             )
         })
         .collect();
-    let sphere = sphere_fit::fit(&all, Some(&seen), certified, &params.sphere_fit)?;
+    let sphere = SphereFit::run(
+        &params.sphere_fit,
+        sphere_fit::Input {
+            points: &all,
+            seen: Some(&seen),
+            certified_mm: certified,
+        },
+    )?;
     Ok(Scan {
         frames: frames.len(),
         frames_without_stripe,
         points,
         sphere,
     })
+}
+
+fn view_obs(pose: usize, circles: &[Circle], target: &crate::session::Target) -> ViewObs {
+    ViewObs {
+        pose,
+        world_mm: circles
+            .iter()
+            .map(|c| {
+                Vector2::new(
+                    f64::from(c.col) * target.pitch_mm,
+                    f64::from(c.row) * target.pitch_mm,
+                )
+            })
+            .collect(),
+        pixel: circles.iter().map(|c| c.pixel).collect(),
+        radius_mm: circles
+            .iter()
+            .map(|c| target.circle_diameter_mm(c.row, c.col) / 2.0)
+            .collect(),
+    }
 }

@@ -570,3 +570,30 @@ fn gravity_centroid(
     }
     Some(c + Vector2::new(su / sw, sv / sw))
 }
+
+/// Stage `circles`.
+pub struct Circles;
+
+/// Input of `circles`: a board image and the board's description.
+pub struct Input<'a> {
+    pub image: &'a Gray,
+    pub target: &'a Target,
+}
+
+impl crate::stage::Stage for Circles {
+    const KIND: &'static str = "circles";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    /// The labelled circles, or why the view is rejected (the session goes on without it).
+    type Output = std::result::Result<Vec<Circle>, String>;
+    fn run(params: &Params, input: Input<'_>) -> crate::Result<Self::Output> {
+        Ok(detect(input.image, input.target, params))
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "circles",
+    summary: "circle grid detection, marker labelling and gravity centroids",
+    inputs: &[crate::stage::port("image", "Gray")],
+    outputs: &[crate::stage::port("circles", "Circles")],
+};

@@ -53,3 +53,50 @@ pub fn transform(
         sheet_normal_base: t.rotation * normal,
     })
 }
+
+/// Parameters of `cloud`.
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {}
+
+/// Stage `cloud`.
+pub struct Cloud;
+
+/// Input of `cloud`: one scan frame's stripe centres and the calibration.
+pub struct Input<'a> {
+    pub frame: usize,
+    pub pixels: &'a [Vector2<f64>],
+    pub camera: &'a Camera,
+    pub normal: &'a Vector3<f64>,
+    pub d_mm: f64,
+    pub hand_eye: &'a Iso3,
+    pub pose_base_flange: &'a Iso3,
+}
+
+impl crate::stage::Stage for Cloud {
+    const KIND: &'static str = "cloud";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = FramePoints;
+    fn run(_params: &Params, i: Input<'_>) -> Result<FramePoints> {
+        transform(
+            i.frame,
+            i.pixels,
+            i.camera,
+            i.normal,
+            i.d_mm,
+            i.hand_eye,
+            i.pose_base_flange,
+        )
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "cloud",
+    summary: "scan stripe points → rays → laser plane → base frame",
+    inputs: &[
+        crate::stage::port("centres", "StripeCentres"),
+        crate::stage::port("calibration", "Calibration"),
+    ],
+    outputs: &[crate::stage::port("points", "PointCloud")],
+};

@@ -202,3 +202,30 @@ fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
         max_level,
     })
 }
+
+/// Stage `decode`.
+pub struct Decode;
+
+/// Input of `decode`: the file and the size session.yaml promises.
+pub struct Input<'a> {
+    pub path: &'a Path,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl crate::stage::Stage for Decode {
+    const KIND: &'static str = "decode";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = Decoded;
+    fn run(params: &Params, input: Input<'_>) -> Result<Decoded> {
+        decode(input.path, input.width, input.height, params)
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "decode",
+    summary: "an image file (PNG, TIFF, BMP; JPEG with a warning) to grey levels, size checked",
+    inputs: &[crate::stage::port("path", "ImagePath")],
+    outputs: &[crate::stage::port("image", "Gray")],
+};

@@ -123,3 +123,42 @@ pub fn estimate(camera: &Camera, view: &ViewObs) -> Result<Iso3> {
         .map_err(|e| degenerate(format!("pose refinement failed: {e:?}")))?;
     Ok(param.pose(&sol.x))
 }
+
+/// Parameters of `extrinsics`.
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Params {}
+
+/// Stage `extrinsics`.
+pub struct Extrinsics;
+
+/// Input of `extrinsics`: the camera and the views (observations already bias-corrected).
+pub struct Input<'a> {
+    pub camera: &'a Camera,
+    pub views: &'a [ViewObs],
+}
+
+impl crate::stage::Stage for Extrinsics {
+    const KIND: &'static str = "extrinsics";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    /// A_i = T_C←W of every view.
+    type Output = Vec<Iso3>;
+    fn run(_params: &Params, input: Input<'_>) -> Result<Vec<Iso3>> {
+        input
+            .views
+            .iter()
+            .map(|v| estimate(input.camera, v))
+            .collect()
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "extrinsics",
+    summary: "each view's board pose from its homography (paper eq. 13–14), refined",
+    inputs: &[
+        crate::stage::port("camera", "Camera"),
+        crate::stage::port("views", "Views"),
+    ],
+    outputs: &[crate::stage::port("poses", "Poses")],
+};

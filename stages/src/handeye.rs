@@ -29,6 +29,11 @@ pub struct Params {
     pub min_rotation_deg: f64,
     /// Smallest angle between relative rotation axes, degrees.
     pub min_axis_spread_deg: f64,
+    /// Largest accepted ratio of the reprojection RMS through the robot (X, Z refined on the
+    /// images) to the camera-alone RMS. Above it the robot's poses are far less accurate than
+    /// the images: X and Z are then fitted in pose space, and the one-stage joint model,
+    /// which trusts the robot, is not used.
+    pub max_rms_ratio: f64,
 }
 
 impl Default for Params {
@@ -36,6 +41,7 @@ impl Default for Params {
         Self {
             min_rotation_deg: 5.0,
             min_axis_spread_deg: 5.0,
+            max_rms_ratio: 3.0,
         }
     }
 }
@@ -225,3 +231,105 @@ pub fn refine_pose_space(
     }
     Ok((p.xp.pose(&x[..6]), p.zp.pose(&x[6..])))
 }
+
+/// Stage `handeye`.
+pub struct HandEye;
+
+/// Input of `handeye`.
+pub struct Input<'a> {
+    /// The camera from `intrinsics` (held fixed here).
+    pub camera: &'a crate::camera::Camera,
+    /// RMS reprojection of the camera alone, pixels (the images' own consistency).
+    pub camera_rms_px: f64,
+    /// Circle observations per view (raw centroids, with radii).
+    pub views: &'a [crate::extrinsics::ViewObs],
+    /// T_B←H per view.
+    pub robot: &'a [Iso3],
+    /// Each view's own A_i = T_C←W.
+    pub poses: &'a [Iso3],
+    /// The board's centre (world frame, mm), the reference point of the pose-space fit.
+    pub board_centre_mm: nalgebra::Point3<f64>,
+}
+
+/// Output of `handeye`.
+#[derive(Debug, Clone)]
+pub struct Output {
+    /// The linear (Kronecker) solution, (X, Z).
+    pub linear: (Iso3, Iso3),
+    /// X, Z refined on the images with the camera held; their uncertainty.
+    pub refined: crate::joint_refine::Refined,
+    /// The robot's poses disagree with the images far beyond the image noise: `refined`
+    /// then holds the pose-space X and Z.
+    pub robot_inaccurate: bool,
+    /// Reprojection RMS through the robot with the image-refined X, Z, pixels.
+    pub chain_rms_px: f64,
+}
+
+impl crate::stage::Stage for HandEye {
+    const KIND: &'static str = "handeye";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = Output;
+    fn run(params: &Params, i: Input<'_>) -> Result<Output> {
+        use crate::joint_refine::{self, Observations, Start};
+        let linear = linear(i.robot, i.poses, params)?;
+        let no_stripes = vec![Vec::new(); i.views.len()];
+        let obs = Observations {
+            views: i.views,
+            stripes: &no_stripes,
+            robot: Some(i.robot),
+        };
+        let start = Start {
+            camera: *i.camera,
+            hand_eye: Some(linear.0),
+            robot_world: Some(linear.1),
+            poses: i.poses.to_vec(),
+            plane: None,
+        };
+        let jp = joint_refine::Params::default();
+        let refined = joint_refine::refine(obs, &start, &jp, true, "handeye")?;
+        let chain_rms_px = refined.rms_px;
+        if chain_rms_px / i.camera_rms_px.max(1e-12) <= params.max_rms_ratio {
+            return Ok(Output {
+                linear,
+                refined,
+                robot_inaccurate: false,
+                chain_rms_px,
+            });
+        }
+        let (x, z) = refine_pose_space(i.robot, i.poses, linear, i.board_centre_mm)?;
+        let start = Start {
+            hand_eye: Some(x),
+            robot_world: Some(z),
+            ..start
+        };
+        let mut r = joint_refine::refine(
+            obs,
+            &start,
+            &joint_refine::Params { rounds: 1, ..jp },
+            true,
+            "handeye",
+        )?;
+        r.hand_eye = Some(x);
+        r.robot_world = Some(z);
+        r.poses = i.poses.to_vec();
+        Ok(Output {
+            linear,
+            refined: r,
+            robot_inaccurate: true,
+            chain_rms_px,
+        })
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "handeye",
+    summary: "AX = ZB by Kronecker product and least squares, then refined on the images",
+    inputs: &[
+        crate::stage::port("camera", "Camera"),
+        crate::stage::port("views", "Views"),
+        crate::stage::port("robot", "RobotPoses"),
+        crate::stage::port("poses", "Poses"),
+    ],
+    outputs: &[crate::stage::port("hand_eye", "HandEye")],
+};

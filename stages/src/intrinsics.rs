@@ -298,3 +298,23 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
         corrected: obs,
     })
 }
+
+/// Stage `intrinsics`.
+pub struct IntrinsicsStage;
+
+impl crate::stage::Stage for IntrinsicsStage {
+    const KIND: &'static str = "intrinsics";
+    type Params = Params;
+    type Input<'a> = &'a [ViewObs];
+    type Output = Estimate;
+    fn run(params: &Params, views: &[ViewObs]) -> Result<Estimate> {
+        estimate(views, params)
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "intrinsics",
+    summary: "Zhang's closed form, then Levenberg–Marquardt over the camera and the views' poses",
+    inputs: &[crate::stage::port("views", "Views")],
+    outputs: &[crate::stage::port("camera", "Camera")],
+};

@@ -39,9 +39,6 @@ pub struct Params {
     pub centroid_bias: bool,
     /// Rounds of re-weighting and bias re-prediction.
     pub rounds: usize,
-    /// Largest accepted ratio of the joint reprojection RMS to the camera-alone RMS; above it
-    /// the robot's poses are too inaccurate for the one-stage model.
-    pub max_rms_ratio: f64,
 }
 
 impl Default for Params {
@@ -50,7 +47,6 @@ impl Default for Params {
             distortion: DistortionModel::K1K2P1P2,
             centroid_bias: true,
             rounds: 3,
-            max_rms_ratio: 3.0,
         }
     }
 }
@@ -551,3 +547,36 @@ pub fn refine(
         rms_px: (total / count.max(1) as f64).sqrt(),
     })
 }
+
+/// Stage `joint_refine`.
+pub struct JointRefine;
+
+/// Input of `joint_refine`: the observations and the start (the separate stages' results).
+pub struct Input<'a> {
+    pub observations: Observations<'a>,
+    pub start: &'a Start,
+}
+
+impl crate::stage::Stage for JointRefine {
+    const KIND: &'static str = "joint_refine";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = Refined;
+    fn run(params: &Params, i: Input<'_>) -> Result<Refined> {
+        refine(i.observations, i.start, params, false, "joint_refine")
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "joint_refine",
+    summary: "one least-squares problem over camera, X, Z and laser plane, with covariance",
+    inputs: &[
+        crate::stage::port("views", "Views"),
+        crate::stage::port("stripes", "StripeCentres"),
+        crate::stage::port("robot", "RobotPoses"),
+        crate::stage::port("camera", "Camera"),
+        crate::stage::port("hand_eye", "HandEye"),
+        crate::stage::port("plane", "LaserPlane"),
+    ],
+    outputs: &[crate::stage::port("calibration", "Calibration")],
+};

@@ -222,3 +222,36 @@ pub fn intersect(
     let s = -d_mm / denom;
     Ok((s > 0.0).then(|| Point3::from(ray * s)))
 }
+
+/// Stage `laser_plane`.
+pub struct LaserPlane;
+
+/// Input of `laser_plane`.
+pub struct Input<'a> {
+    pub camera: &'a Camera,
+    /// A_i per view.
+    pub poses: &'a [Iso3],
+    /// Stripe centres per view (empty where the view has none).
+    pub stripes: &'a [Vec<Vector2<f64>>],
+}
+
+impl crate::stage::Stage for LaserPlane {
+    const KIND: &'static str = "laser_plane";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = Fit;
+    fn run(params: &Params, input: Input<'_>) -> Result<Fit> {
+        fit(input.camera, input.poses, input.stripes, params)
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "laser_plane",
+    summary: "stripe points on each pose's board plane, robust lines, total-least-squares plane",
+    inputs: &[
+        crate::stage::port("camera", "Camera"),
+        crate::stage::port("poses", "Poses"),
+        crate::stage::port("stripes", "StripeCentres"),
+    ],
+    outputs: &[crate::stage::port("plane", "LaserPlane")],
+};

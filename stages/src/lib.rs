@@ -46,9 +46,11 @@ pub mod intrinsics;
 pub mod joint_refine;
 pub mod kinematics;
 pub mod laser_plane;
+pub mod registry;
 pub mod session;
 pub mod solve;
 pub mod sphere_fit;
+pub mod stage;
 pub mod stripe;
 
 pub use error::{Diagnostic, Diagnostics, Error, Result};

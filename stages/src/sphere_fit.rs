@@ -361,3 +361,32 @@ pub fn sensitivity(
     let g = -(&jtj_inv * js.transpose() * dr);
     Some((g, jtj_inv))
 }
+
+/// Stage `sphere_fit`.
+pub struct SphereFit;
+
+/// Input of `sphere_fit`.
+pub struct Input<'a> {
+    pub points: &'a [Point3<f64>],
+    /// The geometry of each point (enables the grazing-angle cut).
+    pub seen: Option<&'a [Seen]>,
+    /// The certified diameter, when the session has a reference.
+    pub certified_mm: Option<f64>,
+}
+
+impl crate::stage::Stage for SphereFit {
+    const KIND: &'static str = "sphere_fit";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    type Output = Fit;
+    fn run(params: &Params, i: Input<'_>) -> Result<Fit> {
+        fit(i.points, i.seen, i.certified_mm, params)
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "sphere_fit",
+    summary: "sphere by RANSAC and geometric least squares; PS, PF, RMS with uncertainty",
+    inputs: &[crate::stage::port("points", "PointCloud")],
+    outputs: &[crate::stage::port("sphere", "Sphere")],
+};

@@ -354,3 +354,39 @@ fn centroid(
     }
     (sw > 0.0).then(|| sx / sw)
 }
+
+/// Stage `stripe`.
+pub struct Stripe;
+
+/// Input of `stripe`: a laser image and, for a calibration pose, the board image at the same
+/// pose; for a scan frame, the direction of the profiles instead.
+pub struct Input<'a> {
+    pub stripe: &'a Gray,
+    pub board: Option<&'a Gray>,
+    /// Scan frames: profiles along rows (see [`scan_direction`]).
+    pub along_rows: bool,
+}
+
+impl crate::stage::Stage for Stripe {
+    const KIND: &'static str = "stripe";
+    type Params = Params;
+    type Input<'a> = Input<'a>;
+    /// The centres, or why none could be measured.
+    type Output = std::result::Result<Centres, String>;
+    fn run(params: &Params, input: Input<'_>) -> crate::Result<Self::Output> {
+        Ok(match input.board {
+            Some(board) => extract_on_board(input.stripe, board, params),
+            None => extract_scan(input.stripe, input.along_rows, params),
+        })
+    }
+}
+
+pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
+    kind: "stripe",
+    summary: "sub-pixel laser stripe centres across the stripe",
+    inputs: &[
+        crate::stage::port("stripe", "Gray"),
+        crate::stage::port("board", "Gray"),
+    ],
+    outputs: &[crate::stage::port("centres", "StripeCentres")],
+};
