@@ -12,11 +12,11 @@ use nalgebra::{DMatrix, DVector, Point3, UnitQuaternion, Vector3};
 use robocal_stages::calibrate::Calibration;
 use robocal_stages::camera::Camera;
 use robocal_stages::centroid_bias;
+use robocal_stages::cloud;
 use robocal_stages::geometry::Iso3;
 use robocal_stages::joint_refine::{self, Observations, Start, stripe_residual};
-use robocal_stages::laser_plane::intersect;
 use robocal_stages::session::truth::Truth;
-use robocal_stages::solve::params::{NormalParam, camera_from, camera_params};
+use robocal_stages::solve::params::NormalParam;
 use robocal_stages::sphere_fit;
 
 /// One scored quantity.
@@ -215,44 +215,20 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
     ) {
         let s = &scan.sphere;
         // Every kept point: its pixel and its frame's T_B←H.
-        let mut pts = Vec::new();
+        let mut obs = Vec::new();
         for f in &scan.points {
-            let t_bh = f.pose_base_cam * r.hand_eye.unwrap_or_else(Iso3::identity).inverse();
-            for &q in &f.pixels {
-                pts.push((q, t_bh));
-            }
+            let t = f.pose_base_cam * r.hand_eye.unwrap_or_else(Iso3::identity).inverse();
+            obs.extend(f.pixels.iter().map(|&pixel| cloud::Observed {
+                pixel,
+                pose_base_flange: t,
+            }));
         }
-        let kept: Vec<_> = s.kept.iter().filter_map(|&k| pts.get(k).copied()).collect();
+        let kept: Vec<cloud::Observed> =
+            s.kept.iter().filter_map(|&k| obs.get(k).copied()).collect();
         let np = NormalParam::new(nt);
-        let theta0: Vec<f64> = camera_params(&cam_true)
-            .iter()
-            .copied()
-            .chain([0.0; 6])
-            .chain([0.0, 0.0, dt])
-            .collect();
-        let points_at = |th: &[f64]| -> Vec<Point3<f64>> {
-            let cam = camera_from(&th[..8]);
-            let x = Iso3::from_parts(
-                (x_true.translation.vector + Vector3::new(th[11], th[12], th[13])).into(),
-                UnitQuaternion::from_scaled_axis(Vector3::new(th[8], th[9], th[10]))
-                    * x_true.rotation,
-            );
-            let n = np.normal(nalgebra::Vector2::new(th[14], th[15]));
-            kept.iter()
-                .map(|(q, t)| match intersect(&cam, &n, th[16], *q) {
-                    Ok(Some(p)) => t * x * p,
-                    _ => Point3::new(f64::NAN, f64::NAN, f64::NAN),
-                })
-                .collect()
-        };
-        let steps: Vec<f64> = (0..17)
-            .map(|j| match j {
-                0..=3 => 1e-4,
-                4..=7 => 1e-7,
-                8..=10 | 14 | 15 => 1e-7,
-                _ => 1e-5,
-            })
-            .collect();
+        let theta0 = cloud::theta(&cam_true, dt);
+        let points_at = |th: &[f64]| cloud::points_at(&kept, &x_true, &np, th);
+        let steps = cloud::THETA_STEPS;
         let c_true = Point3::from(st.center_base_mm);
         let r_true = st.diameter_mm / 2.0;
         let p_true = points_at(&theta0);

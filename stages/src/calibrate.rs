@@ -333,7 +333,9 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     // cloud → sphere_fit (with a scan).
     let scan = match (&session.scan, &refined.plane, &refined.hand_eye) {
         (Some(frames), Some((n, d)), Some(x)) => Some(
-            run_scan(session, frames, &refined.camera, n, *d, x, params).map_err(|e| e.to_string()),
+            run_scan(session, frames, &refined.camera, n, *d, x, params)
+                .map(|s| with_calibration_uncertainty(s, &refined))
+                .map_err(|e| e.to_string()),
         ),
         _ => None,
     };
@@ -473,4 +475,51 @@ fn view_obs(pose: usize, circles: &[Circle], target: &crate::session::Target) ->
             .map(|c| target.circle_diameter_mm(c.row, c.col) / 2.0)
             .collect(),
     }
+}
+
+/// Adds the calibration's own uncertainty (camera, X, plane, with their correlations) to the
+/// sphere's, which the fit alone would understate: `Cov = G·Σθ·Gᵀ + Cov_fit`.
+fn with_calibration_uncertainty(mut scan: Scan, refined: &Refined) -> Scan {
+    let (Some(x), Some((n, d)), Some(xi), Some(pi), Some((e1, e2))) = (
+        refined.hand_eye,
+        refined.plane,
+        refined.x_index,
+        refined.plane_index,
+        refined.plane_basis,
+    ) else {
+        return scan;
+    };
+    let mut obs = Vec::new();
+    for f in &scan.points {
+        let t = f.pose_base_cam * x.inverse();
+        obs.extend(f.pixels.iter().map(|&pixel| cloud::Observed {
+            pixel,
+            pose_base_flange: t,
+        }));
+    }
+    let kept: Vec<cloud::Observed> = scan
+        .sphere
+        .kept
+        .iter()
+        .filter_map(|&k| obs.get(k).copied())
+        .collect();
+    let np = crate::solve::params::NormalParam { n0: n, e1, e2 };
+    let theta = cloud::theta(&refined.camera, d);
+    let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th);
+    let Some((g, _)) =
+        sphere_fit::sensitivity(&at, &theta, &cloud::THETA_STEPS, &scan.sphere.center_mm)
+    else {
+        return scan;
+    };
+    let idx: Vec<usize> = (0..8).chain(xi..xi + 6).chain(pi..pi + 3).collect();
+    let sigma = nalgebra::DMatrix::from_fn(idx.len(), idx.len(), |a, b| {
+        refined.full_cov[(idx[a], idx[b])]
+    });
+    let cal = &g * sigma * g.transpose();
+    let s = &mut scan.sphere;
+    for k in 0..3 {
+        s.center_sd_mm[k] = (s.center_sd_mm[k].powi(2) + cal[(k, k)].max(0.0)).sqrt();
+    }
+    s.diameter_sd_mm = (s.diameter_sd_mm.powi(2) + 4.0 * cal[(3, 3)].max(0.0)).sqrt();
+    scan
 }

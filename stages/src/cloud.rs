@@ -100,3 +100,53 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     ],
     outputs: &[crate::stage::port("points", "PointCloud")],
 };
+
+/// A scan point as observed: its stripe pixel and its frame's T_B←H.
+#[derive(Debug, Clone, Copy)]
+pub struct Observed {
+    pub pixel: Vector2<f64>,
+    pub pose_base_flange: Iso3,
+}
+
+/// Length of the calibration vector θ the scan depends on: camera (8), X (6: rotation
+/// perturbation about the axes of H, radians; translation offset, mm), plane (a, b tangent
+/// tilts, radians; d, mm).
+pub const THETA_LEN: usize = 17;
+
+/// Finite-difference steps for θ.
+pub const THETA_STEPS: [f64; THETA_LEN] = [
+    1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-5, 1e-7, 1e-7,
+    1e-5,
+];
+
+/// θ at a calibration (zero perturbations of X and of the normal).
+pub fn theta(camera: &Camera, d_mm: f64) -> [f64; THETA_LEN] {
+    let c = crate::solve::params::camera_params(camera);
+    let mut t = [0.0; THETA_LEN];
+    t[..8].copy_from_slice(&c);
+    t[16] = d_mm;
+    t
+}
+
+/// The base-frame points of `obs` for calibration θ around X = `hand_eye` and the normal of
+/// `normal` (NaN where a ray misses the plane).
+pub fn points_at(
+    obs: &[Observed],
+    hand_eye: &Iso3,
+    normal: &crate::solve::params::NormalParam,
+    theta: &[f64],
+) -> Vec<Point3<f64>> {
+    let cam = crate::solve::params::camera_from(&theta[..8]);
+    let x = Iso3::from_parts(
+        (hand_eye.translation.vector + Vector3::new(theta[11], theta[12], theta[13])).into(),
+        nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(theta[8], theta[9], theta[10]))
+            * hand_eye.rotation,
+    );
+    let n = normal.normal(Vector2::new(theta[14], theta[15]));
+    obs.iter()
+        .map(|o| match intersect(&cam, &n, theta[16], o.pixel) {
+            Ok(Some(p)) => o.pose_base_flange * x * p,
+            _ => Point3::new(f64::NAN, f64::NAN, f64::NAN),
+        })
+        .collect()
+}

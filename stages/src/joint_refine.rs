@@ -98,6 +98,11 @@ pub struct Refined {
     pub plane_basis: Option<(Vector3<f64>, Vector3<f64>)>,
     /// Full covariance of the camera block (8 × 8).
     pub camera_cov: DMatrix<f64>,
+    /// The whole covariance: camera at 0..8, X at `x_index..+6` (then Z), plane `[a, b, d]`
+    /// at `plane_index..+3` (in `plane_basis`).
+    pub full_cov: DMatrix<f64>,
+    pub x_index: Option<usize>,
+    pub plane_index: Option<usize>,
     /// Estimated noise of circle centres and stripe points, pixels.
     pub circle_sigma_px: f64,
     pub stripe_sigma_px: Option<f64>,
@@ -541,6 +546,9 @@ pub fn refine(
         plane_cov,
         plane_basis,
         camera_cov: cov.view((0, 0), (CAMERA_LEN, CAMERA_LEN)).into_owned(),
+        x_index: robot.then(|| problem.layout.x()),
+        plane_index: use_plane.then(|| problem.layout.plane()),
+        full_cov: cov.clone(),
         circle_sigma_px: problem.sigma_circle,
         stripe_sigma_px: use_plane.then_some(problem.sigma_stripe),
         view_rms_px,

@@ -30,6 +30,9 @@ pub struct Params {
     pub min_snr: f64,
     /// Half-width of the centroid window in profile widths (sigma).
     pub window_sigmas: f64,
+    /// Correct centres measured obliquely across a curved or shaded stripe (see
+    /// `correct_obliquity`).
+    pub oblique_correction: bool,
 }
 
 impl Default for Params {
@@ -38,6 +41,7 @@ impl Default for Params {
             min_peak: 0.25,
             min_snr: 8.0,
             window_sigmas: 3.0,
+            oblique_correction: true,
         }
     }
 }
@@ -270,10 +274,10 @@ fn measure(
             continue;
         }
         let local = local_background.is_some();
-        let Some(c) = centroid(p, along_rows, line, k as f64, half, local) else {
+        let Some((c, _, _)) = centroid(p, along_rows, line, k as f64, half, local) else {
             continue;
         };
-        let Some(c) = centroid(p, along_rows, line, c, half, local) else {
+        let Some((c, mass, var)) = centroid(p, along_rows, line, c, half, local) else {
             continue;
         };
         if (c - k as f64).abs() > 1.5 {
@@ -296,12 +300,28 @@ fn measure(
                 continue;
             }
         }
-        out.push(if along_rows {
-            Vector2::new(c, line as f64)
-        } else {
-            Vector2::new(line as f64, c)
+        out.push(Profile {
+            line,
+            centre: c,
+            mass,
+            var,
         });
     }
+    let out = if params.oblique_correction {
+        correct_obliquity(&out)
+    } else {
+        out
+    };
+    let out: Vec<Vector2<f64>> = out
+        .into_iter()
+        .map(|q| {
+            if along_rows {
+                Vector2::new(q.centre, q.line as f64)
+            } else {
+                Vector2::new(q.line as f64, q.centre)
+            }
+        })
+        .collect();
     if out.len() < 10 {
         return Err(format!(
             "only {} stripe profiles could be measured (laser off, or the stripe off the board?)",
@@ -325,7 +345,7 @@ fn centroid(
     centre: f64,
     half: usize,
     local: bool,
-) -> Option<f64> {
+) -> Option<(f64, f64, f64)> {
     let (_, len) = p.lines(along_rows);
     let lo = centre - half as f64;
     let hi = centre + half as f64;
@@ -338,7 +358,7 @@ fn centroid(
     } else {
         (0.0, 0.0)
     };
-    let (mut sw, mut sx) = (0.0, 0.0);
+    let (mut sw, mut sx, mut sxx) = (0.0, 0.0, 0.0);
     for q in a..=b {
         let x = q as f64;
         // Coverage of pixel q (extent x ± 0.5) by the window [lo, hi].
@@ -349,10 +369,108 @@ fn centroid(
         let t = (x - (a as f64 - 1.0)) / ((b - a + 2) as f64);
         let bg = bg0 + (bg1 - bg0) * t;
         let val = p.at(along_rows, line, q) - bg;
+        let xc = x - centre;
         sw += cover * val;
-        sx += cover * val * x;
+        sx += cover * val * xc;
+        sxx += cover * val * xc * xc;
     }
-    (sw > 0.0).then(|| sx / sw)
+    if !(sw > 0.0) {
+        return None;
+    }
+    let mean = sx / sw;
+    Some((centre + mean, sw, (sxx / sw - mean * mean).max(0.0)))
+}
+
+/// One measured profile: its line, centre along the line, mass and variance (px²).
+#[derive(Debug, Clone, Copy)]
+struct Profile {
+    line: usize,
+    centre: f64,
+    mass: f64,
+    var: f64,
+}
+
+/// Removes the bias of centres measured along lines that cross the stripe obliquely.
+///
+/// Along a line at angle φ to the stripe's normal (tan φ = c′, the stripe's slope dc/dline),
+/// the profile's centroid is off the centre line by `1.5·c″·sin²φ·σ_n²` where the stripe
+/// curves (c″ = d²c/dline²; a Gaussian of normal width σ_n, to first order in c″), and by
+/// `tan φ·σ_n²·d ln A/dline` where its brightness A changes along it (A from each line's
+/// mass, less the change of 1/cos φ): both vanish on straight,
+/// uniform or perpendicular stripes, and both are large where the stripe bends round a sphere's
+/// limb. c′, c″ and d ln A/dline come from quadratic and linear fits over the neighbouring
+/// profiles (±6 lines) of the same run; σ_n² = var·cos²φ from their median profile variance.
+/// Profiles steeper than 50° are dropped: there the first-order model no longer holds.
+fn correct_obliquity(profiles: &[Profile]) -> Vec<Profile> {
+    let reach = 6usize;
+    let max_slope = 50f64.to_radians().tan();
+    let mut out = Vec::with_capacity(profiles.len());
+    for (i, p) in profiles.iter().enumerate() {
+        let mut near = Vec::new();
+        // Walk both ways while the run continues (consecutive lines, small steps).
+        for dir in [-1i64, 1] {
+            let mut prev = *p;
+            let mut j = i as i64 + dir;
+            while j >= 0 && (j as usize) < profiles.len() {
+                let q = profiles[j as usize];
+                if q.line.abs_diff(p.line) > reach
+                    || q.line.abs_diff(prev.line) > 2
+                    || (q.centre - prev.centre).abs() > 3.0
+                {
+                    break;
+                }
+                near.push(q);
+                prev = q;
+                j += dir;
+            }
+        }
+        // Fewer than 5 profiles in reach: an isolated centre, kept as measured (the line,
+        // plane and sphere fits downstream trim what is wrong).
+        if near.len() < 4 {
+            out.push(*p);
+            continue;
+        }
+        near.push(*p);
+        // Quadratic fit of the centre and linear fit of ln(mass) against d = line − p.line.
+        let mut ata = nalgebra::Matrix3::<f64>::zeros();
+        let mut atb = nalgebra::Vector3::<f64>::zeros();
+        let (mut sdd, mut sd, mut sl, mut sdl, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut vars = Vec::with_capacity(near.len());
+        for q in &near {
+            let d = q.line as f64 - p.line as f64;
+            let row = nalgebra::Vector3::new(1.0, d, d * d);
+            ata += row * row.transpose();
+            atb += row * q.centre;
+            let l = q.mass.max(1e-9).ln();
+            sd += d;
+            sdd += d * d;
+            sl += l;
+            sdl += d * l;
+            n += 1.0;
+            vars.push(q.var);
+        }
+        let Some(inv) = ata.try_inverse() else {
+            out.push(*p);
+            continue;
+        };
+        let coef = inv * atb;
+        let (slope, curv) = (coef[1], 2.0 * coef[2]);
+        if slope.abs() > max_slope {
+            continue;
+        }
+        // A line's mass is A·σ_n·√(2π)/cos φ: take out the change of cos φ along the stripe.
+        let dlna = (n * sdl - sd * sl) / (n * sdd - sd * sd) - slope * curv / (1.0 + slope * slope);
+        let var_line = percentile(vars, 0.5);
+        let cos2 = 1.0 / (1.0 + slope * slope);
+        let sin2 = 1.0 - cos2;
+        let sigma_n2 = var_line * cos2;
+        let shift = 1.5 * curv * sin2 * sigma_n2 + slope * sigma_n2 * dlna;
+        out.push(Profile {
+            centre: p.centre - shift,
+            ..*p
+        });
+    }
+    out
 }
 
 /// Stage `stripe`.
@@ -390,3 +508,86 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     ],
     outputs: &[crate::stage::port("centres", "StripeCentres")],
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A curved stripe u = u0 + ½·k·(v − v0)², Gaussian across its normal (σ_n px), brightness
+    /// `1 + g·(v − v0)`, each pixel integrated over 8 × 8 samples. Returns the image and the
+    /// true centre line.
+    fn curved(k: f64, g: f64, sigma_n: f64) -> (Vec<f64>, usize, usize, impl Fn(f64) -> f64) {
+        let (w, h) = (200usize, 120usize);
+        let (u0, v0) = (60.0, 10.0);
+        let c = move |v: f64| u0 + 0.5 * k * (v - v0) * (v - v0);
+        let mut data = vec![0.0; w * h];
+        for v in 0..h {
+            for u in 0..w {
+                let mut acc = 0.0;
+                for sy in 0..8 {
+                    for sx in 0..8 {
+                        let (x, y) = (
+                            u as f64 - 0.5 + (sx as f64 + 0.5) / 8.0,
+                            v as f64 - 0.5 + (sy as f64 + 0.5) / 8.0,
+                        );
+                        // Nearest point of the curve: Newton on the foot parameter.
+                        let mut t = y;
+                        for _ in 0..20 {
+                            let (cu, du, ddu) = (c(t), k * (t - v0), k);
+                            let f = (cu - x) * du + (t - y);
+                            let df = du * du + (cu - x) * ddu + 1.0;
+                            t -= f / df;
+                        }
+                        let d2 = (c(t) - x).powi(2) + (t - y).powi(2);
+                        acc += (1.0 + g * (t - v0)) * (-0.5 * d2 / (sigma_n * sigma_n)).exp();
+                    }
+                }
+                data[v * w + u] = 200.0 * acc / 64.0;
+            }
+        }
+        (data, w, h, c)
+    }
+
+    #[test]
+    fn oblique_curved_stripe_centres_are_unbiased() {
+        // Slopes up to tan 50° at v ≈ 94, curvature radius ≈ 70 px at the top.
+        let (k, sigma_n) = (0.0142, 1.2);
+        for g in [0.0, 0.01] {
+            let (data, w, h, c) = curved(k, g, sigma_n);
+            let p = Plane { w, h, data: &data };
+            let res = measure(&p, true, &Params::default(), None, None).expect("stripe");
+            let raw = measure(
+                &p,
+                true,
+                &Params {
+                    oblique_correction: false,
+                    ..Params::default()
+                },
+                None,
+                None,
+            )
+            .expect("stripe");
+            // Along-row errors converted to the distance across the stripe.
+            let worst = |c_of: &[Vector2<f64>]| {
+                c_of.iter()
+                    .map(|q| {
+                        let slope = k * (q.y - 10.0);
+                        ((q.x - c(q.y)) / (1.0 + slope * slope).sqrt()).abs()
+                    })
+                    .fold(0.0f64, f64::max)
+            };
+            let (corrected, measured) = (worst(&res.pixels), worst(&raw.pixels));
+            // Uncorrected, the bias reaches 0.012 px (curvature) and 0.018 px (with the
+            // brightness gradient) at 45°; corrected, what is left of a noise-free profile is
+            // the model's higher orders and pixel sampling, under 0.001 px.
+            assert!(
+                measured > 0.01,
+                "g {g}: the test stripe must show the bias ({measured:.4} px)"
+            );
+            assert!(
+                corrected < 0.002,
+                "g {g}: worst error across the stripe {corrected:.4} px"
+            );
+        }
+    }
+}
