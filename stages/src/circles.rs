@@ -597,3 +597,116 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     inputs: &[crate::stage::port("image", "Gray")],
     outputs: &[crate::stage::port("circles", "Circles")],
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::session::Markers;
+
+    fn target() -> Target {
+        Target {
+            rows: 5,
+            cols: 7,
+            pitch_mm: 10.0,
+            diameter_mm: 5.0,
+            markers: Some(Markers {
+                cells: vec![[0, 0], [0, 1], [1, 0]],
+                diameter_mm: 7.0,
+            }),
+            polarity: Polarity::DarkOnLight,
+        }
+    }
+
+    /// A board seen fronto-parallel at 4 px/mm, rotated by `turn` quarter turns about the image
+    /// centre, with clutter; each pixel's coverage by 4 × 4 samples. `drop_markers` prints
+    /// the markers at the ordinary size. Returns the image and the true centre of each cell.
+    fn render(
+        t: &Target,
+        turn: u32,
+        drop_markers: bool,
+    ) -> (Gray, HashMap<(u32, u32), Vector2<f64>>) {
+        let (w, h) = (400usize, 400usize);
+        let scale = 4.0;
+        let centre = Vector2::new(200.0, 200.0);
+        let rot = |p: Vector2<f64>| {
+            let mut q = p;
+            for _ in 0..turn {
+                q = Vector2::new(-q.y, q.x);
+            }
+            q
+        };
+        let mut cells = HashMap::new();
+        let mut discs = Vec::new();
+        for r in 0..t.rows {
+            for c in 0..t.cols {
+                let board = Vector2::new(
+                    (f64::from(c) - f64::from(t.cols - 1) / 2.0) * t.pitch_mm,
+                    (f64::from(r) - f64::from(t.rows - 1) / 2.0) * t.pitch_mm,
+                );
+                let p = centre + rot(board * scale);
+                let d = if drop_markers {
+                    t.diameter_mm
+                } else {
+                    t.circle_diameter_mm(r, c)
+                };
+                cells.insert((r, c), p);
+                discs.push((p, d * scale / 2.0));
+            }
+        }
+        // Clutter: a dark bar and a few specks outside the grid.
+        let img = Gray::from_fn(w, h, 255.0, |u, v| {
+            let mut cover = 0.0;
+            for sy in 0..4 {
+                for sx in 0..4 {
+                    let q = Vector2::new(
+                        u as f64 - 0.375 + sx as f64 * 0.25,
+                        v as f64 - 0.375 + sy as f64 * 0.25,
+                    );
+                    if discs.iter().any(|(p, rad)| (q - p).norm() <= *rad) {
+                        cover += 1.0 / 16.0;
+                    }
+                }
+            }
+            let clutter = (u < 20 && v > 50 && v < 350) || ((u / 9 + v / 13) % 17 == 0 && v < 20);
+            if clutter {
+                30.0
+            } else {
+                (230.0 - 190.0 * cover) as f32
+            }
+        });
+        (img, cells)
+    }
+
+    #[test]
+    fn labels_follow_the_markers_under_every_rotation() {
+        let t = target();
+        for turn in 0..4 {
+            let (img, truth) = render(&t, turn, false);
+            let found = detect(&img, &t, &Params::default()).expect("detected");
+            assert_eq!(found.len(), 35, "turn {turn}");
+            for c in &found {
+                let p = truth[&(c.row, c.col)];
+                // Fronto-parallel, no blur: the gravity centroid of a 4×4-sampled disc is
+                // within a few hundredths of a pixel of its centre.
+                assert!(
+                    (c.pixel - p).norm() < 0.05,
+                    "turn {turn} cell ({}, {}) at {:?} vs {p:?}",
+                    c.row,
+                    c.col,
+                    c.pixel
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_view_without_visible_markers_is_rejected_with_the_reason() {
+        let t = target();
+        let (img, _) = render(&t, 1, true);
+        let e = detect(&img, &t, &Params::default()).expect_err("no markers");
+        assert!(e.contains("orientation cannot be fixed"), "{e}");
+        let blank = Gray::from_fn(200, 200, 255.0, |_, _| 200.0);
+        let e = detect(&blank, &t, &Params::default()).expect_err("nothing");
+        assert!(e.contains("circle-like blobs"), "{e}");
+    }
+}

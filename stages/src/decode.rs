@@ -229,3 +229,76 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     inputs: &[crate::stage::port("path", "ImagePath")],
     outputs: &[crate::stage::port("image", "Gray")],
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::{ImageBuffer, Luma, Rgb};
+
+    #[test]
+    fn formats_depths_and_sizes() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let p = Params::default();
+        let g8: ImageBuffer<Luma<u8>, Vec<u8>> =
+            ImageBuffer::from_fn(8, 6, |u, v| Luma([(u * 10 + v) as u8]));
+        let g16: ImageBuffer<Luma<u16>, Vec<u16>> =
+            ImageBuffer::from_fn(8, 6, |u, v| Luma([(u * 1000 + v) as u16]));
+        let rgb: ImageBuffer<Rgb<u8>, Vec<u8>> =
+            ImageBuffer::from_fn(8, 6, |_, _| Rgb([100, 150, 200]));
+        for (name, save) in [
+            (
+                "a.png",
+                Box::new(|path: &Path| g8.save(path))
+                    as Box<dyn Fn(&Path) -> image::ImageResult<()>>,
+            ),
+            ("a.tif", Box::new(|path: &Path| g8.save(path))),
+            ("a.bmp", Box::new(|path: &Path| g8.save(path))),
+        ] {
+            let path = dir.path().join(name);
+            save(&path).expect("write");
+            let d = decode(&path, 8, 6, &p).expect(name);
+            assert_eq!(
+                (d.image.width, d.image.height, d.image.max_level),
+                (8, 6, 255.0),
+                "{name}"
+            );
+            assert_eq!(d.image.at(3, 2), 32.0, "{name}");
+            assert!(d.warnings.is_empty());
+        }
+        let path = dir.path().join("b.png");
+        g16.save(&path).expect("write");
+        let d = decode(&path, 8, 6, &p).expect("16-bit");
+        assert_eq!((d.image.max_level, d.image.at(3, 2)), (65535.0, 3002.0));
+        let path = dir.path().join("c.png");
+        rgb.save(&path).expect("write");
+        let d = decode(&path, 8, 6, &p).expect("rgb");
+        // Rec. 601 luminance of (100, 150, 200).
+        assert!(
+            (d.image.at(0, 0) - 140.75).abs() < 1e-3,
+            "{}",
+            d.image.at(0, 0)
+        );
+        let path = dir.path().join("d.jpg");
+        rgb.save(&path).expect("write");
+        let d = decode(&path, 8, 6, &p).expect("jpeg");
+        assert_eq!(d.warnings.len(), 1, "JPEG warns");
+        let e = decode(&path, 8, 6, &Params { reject_jpeg: true }).expect_err("refused");
+        assert!(e.to_string().contains("refused"), "{e}");
+        // Wrong size, and not an image at all: errors naming the file.
+        let path = dir.path().join("a.png");
+        let e = decode(&path, 9, 6, &p).expect_err("size").to_string();
+        assert!(
+            e.contains("a.png") && e.contains("8 × 6") && e.contains("9 × 6"),
+            "{e}"
+        );
+        let junk = dir.path().join("junk.png");
+        std::fs::write(&junk, b"not an image").expect("write");
+        let e = decode(&junk, 8, 6, &p).expect_err("junk").to_string();
+        assert!(e.contains("junk.png"), "{e}");
+        let trunc = dir.path().join("trunc.png");
+        let bytes = std::fs::read(&path).expect("read");
+        std::fs::write(&trunc, &bytes[..bytes.len() / 2]).expect("write");
+        let e = decode(&trunc, 8, 6, &p).expect_err("truncated").to_string();
+        assert!(e.contains("trunc.png"), "{e}");
+    }
+}

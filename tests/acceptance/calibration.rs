@@ -133,3 +133,52 @@ fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+#[test]
+fn bench_and_flange_sessions_report_what_they_have() {
+    use robocal_datasets::simulate::Variant;
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cell = Cell::preset("paper").expect("preset");
+    for (variant, robot) in [(Variant::Bench, false), (Variant::Flange, true)] {
+        let mut opts = Options::new(21);
+        opts.scan_frames = 0;
+        opts.variant = variant;
+        opts.station = format!("{variant:?}");
+        let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
+        let session = Session::read(&dir).expect("reads");
+        let cal = calibrate(&session, &Params::default()).expect("calibrates");
+        let json = robocal::report::json(&cal);
+        assert_eq!(
+            json.get("hand_eye").is_some(),
+            robot,
+            "{variant:?}: hand_eye"
+        );
+        assert_eq!(
+            json.get("robot_world").is_some(),
+            robot,
+            "{variant:?}: robot_world"
+        );
+        assert!(
+            json.get("sphere").is_none(),
+            "{variant:?}: no scan, no sphere"
+        );
+        assert!(
+            json.get("laser_plane").is_some(),
+            "{variant:?}: stripes give the plane"
+        );
+        let truth = Truth::read(&dir.join("truth.yaml")).expect("truth");
+        let k = cal.camera().intrinsics;
+        // Both calibrate the camera near its bound (≈ 2e-5 relative, 0.06 px): 10× margin.
+        assert!(
+            (k.fu - truth.camera.intrinsics.fu).abs() / k.fu < 2e-4,
+            "{variant:?}: fu {}",
+            k.fu
+        );
+        let plane = truth.laser_plane.expect("plane truth");
+        let (n, d) = cal.refined.plane.expect("plane");
+        assert!(
+            n.dot(&plane.normal).acos().to_degrees() < 0.03 && (d - plane.d_mm).abs() < 0.03,
+            "{variant:?}"
+        );
+    }
+}
