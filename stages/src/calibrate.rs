@@ -421,13 +421,6 @@ fn run_scan(
         .iter()
         .flat_map(|p| p.base_mm.iter().copied())
         .collect();
-    if let Ok(path) = std::env::var("ROBOCAL_DEBUG_CLOUD") {
-        let text: String = all
-            .iter()
-            .map(|p| format!("{} {} {}\n", p.x, p.y, p.z))
-            .collect();
-        let _ = std::fs::write(path, text);
-    }
     let certified = meta.reference.as_ref().map(|r| r.diameter_mm);
     let seen: Vec<sphere_fit::Seen> = points
         .iter()

@@ -12,7 +12,9 @@
 //!   changes across the profile and would pull its centre.
 //! - **Scan frames** have no such companion: each profile's background is the straight line
 //!   through the window's two ends, and the scan direction is the one along which the stripe
-//!   moves with depth, given by the laser plane.
+//!   moves with depth, given by the laser plane. Where the stripe bends round the sphere, rows
+//!   cross it obliquely and their centroids are biased; that bias is predicted from the
+//!   neighbouring profiles and removed (`correct_obliquity`).
 //!
 //! Pixel coordinates as everywhere: centre of the top-left pixel at (0, 0).
 
@@ -33,6 +35,9 @@ pub struct Params {
     /// Correct centres measured obliquely across a curved or shaded stripe (see
     /// `correct_obliquity`).
     pub oblique_correction: bool,
+    /// Profiles crossing the stripe more obliquely than this (degrees from its normal) are
+    /// dropped when the correction is on: beyond it the first-order model does not hold.
+    pub max_obliquity_deg: f64,
 }
 
 impl Default for Params {
@@ -42,6 +47,7 @@ impl Default for Params {
             min_snr: 8.0,
             window_sigmas: 3.0,
             oblique_correction: true,
+            max_obliquity_deg: 50.0,
         }
     }
 }
@@ -307,8 +313,10 @@ fn measure(
             var,
         });
     }
-    let out = if params.oblique_correction {
-        correct_obliquity(&out)
+    // On the flat board the stripe is straight and its brightness steps at every circle, which
+    // the smooth model of the correction does not describe: only scan profiles are corrected.
+    let out = if params.oblique_correction && local_background.is_some() {
+        correct_obliquity(&out, params.max_obliquity_deg)
     } else {
         out
     };
@@ -400,71 +408,100 @@ struct Profile {
 /// uniform or perpendicular stripes, and both are large where the stripe bends round a sphere's
 /// limb. c′, c″ and d ln A/dline come from quadratic and linear fits over the neighbouring
 /// profiles (±6 lines) of the same run; σ_n² = var·cos²φ from their median profile variance.
-/// Profiles steeper than 50° are dropped: there the first-order model no longer holds.
-fn correct_obliquity(profiles: &[Profile]) -> Vec<Profile> {
+/// Profiles steeper than `max_obliquity_deg` are dropped: there the first-order model no
+/// longer holds.
+fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profile> {
     let reach = 6usize;
-    let max_slope = 50f64.to_radians().tan();
-    let mut out = Vec::with_capacity(profiles.len());
-    for (i, p) in profiles.iter().enumerate() {
-        let mut near = Vec::new();
-        // Walk both ways while the run continues (consecutive lines, small steps).
-        for dir in [-1i64, 1] {
-            let mut prev = *p;
-            let mut j = i as i64 + dir;
-            while j >= 0 && (j as usize) < profiles.len() {
-                let q = profiles[j as usize];
-                if q.line.abs_diff(p.line) > reach
-                    || q.line.abs_diff(prev.line) > 2
-                    || (q.centre - prev.centre).abs() > 3.0
-                {
-                    break;
+    let max_slope = max_obliquity_deg.to_radians().tan();
+    // Pass 1: the local fits. `None`: too few neighbours (kept as measured).
+    struct Local {
+        slope: f64,
+        curv: f64,
+        dlna: f64,
+        var: f64,
+        fit_rms: f64,
+    }
+    let fits: Vec<Option<Local>> = profiles
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let mut near = Vec::new();
+            // Walk both ways while the run continues (consecutive lines, small steps).
+            for dir in [-1i64, 1] {
+                let mut prev = *p;
+                let mut j = i as i64 + dir;
+                while j >= 0 && (j as usize) < profiles.len() {
+                    let q = profiles[j as usize];
+                    if q.line.abs_diff(p.line) > reach
+                        || q.line.abs_diff(prev.line) > 2
+                        || (q.centre - prev.centre).abs() > 3.0
+                    {
+                        break;
+                    }
+                    near.push(q);
+                    prev = q;
+                    j += dir;
                 }
-                near.push(q);
-                prev = q;
-                j += dir;
             }
-        }
-        // Fewer than 5 profiles in reach: an isolated centre, kept as measured (the line,
-        // plane and sphere fits downstream trim what is wrong).
-        if near.len() < 4 {
-            out.push(*p);
-            continue;
-        }
-        near.push(*p);
-        // Quadratic fit of the centre and linear fit of ln(mass) against d = line − p.line.
-        let mut ata = nalgebra::Matrix3::<f64>::zeros();
-        let mut atb = nalgebra::Vector3::<f64>::zeros();
-        let (mut sdd, mut sd, mut sl, mut sdl, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut vars = Vec::with_capacity(near.len());
-        for q in &near {
-            let d = q.line as f64 - p.line as f64;
-            let row = nalgebra::Vector3::new(1.0, d, d * d);
-            ata += row * row.transpose();
-            atb += row * q.centre;
-            let l = q.mass.max(1e-9).ln();
-            sd += d;
-            sdd += d * d;
-            sl += l;
-            sdl += d * l;
-            n += 1.0;
-            vars.push(q.var);
-        }
-        let Some(inv) = ata.try_inverse() else {
+            if near.len() < 4 {
+                return None;
+            }
+            near.push(*p);
+            let mut ata = nalgebra::Matrix3::<f64>::zeros();
+            let mut atb = nalgebra::Vector3::<f64>::zeros();
+            let (mut sdd, mut sd, mut sl, mut sdl, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            let mut vars = Vec::with_capacity(near.len());
+            for q in &near {
+                let d = q.line as f64 - p.line as f64;
+                let row = nalgebra::Vector3::new(1.0, d, d * d);
+                ata += row * row.transpose();
+                atb += row * q.centre;
+                let l = q.mass.max(1e-9).ln();
+                sd += d;
+                sdd += d * d;
+                sl += l;
+                sdl += d * l;
+                n += 1.0;
+                vars.push(q.var);
+            }
+            let coef = ata.try_inverse()? * atb;
+            let fit_rms = (near
+                .iter()
+                .map(|q| {
+                    let d = q.line as f64 - p.line as f64;
+                    (q.centre - coef[0] - coef[1] * d - coef[2] * d * d).powi(2)
+                })
+                .sum::<f64>()
+                / n)
+                .sqrt();
+            let (slope, curv) = (coef[1], 2.0 * coef[2]);
+            // A line's mass is A·σ_n·√(2π)/cos φ: take out the change of cos φ along it.
+            let dlna =
+                (n * sdl - sd * sl) / (n * sdd - sd * sd) - slope * curv / (1.0 + slope * slope);
+            Some(Local {
+                slope,
+                curv,
+                dlna,
+                var: percentile(vars, 0.5),
+                fit_rms,
+            })
+        })
+        .collect();
+    // A fit much rougher than the typical one straddles a kink (where the stripe leaves the
+    // sphere for the table): there the model does not hold and the centre is dropped.
+    let typical = percentile(fits.iter().flatten().map(|f| f.fit_rms).collect(), 0.5);
+    let mut out = Vec::with_capacity(profiles.len());
+    for (p, f) in profiles.iter().zip(&fits) {
+        let Some(f) = f else {
             out.push(*p);
             continue;
         };
-        let coef = inv * atb;
-        let (slope, curv) = (coef[1], 2.0 * coef[2]);
-        if slope.abs() > max_slope {
+        if f.slope.abs() > max_slope || f.fit_rms > 3.0 * typical.max(1e-3) {
             continue;
         }
-        // A line's mass is A·σ_n·√(2π)/cos φ: take out the change of cos φ along the stripe.
-        let dlna = (n * sdl - sd * sl) / (n * sdd - sd * sd) - slope * curv / (1.0 + slope * slope);
-        let var_line = percentile(vars, 0.5);
-        let cos2 = 1.0 / (1.0 + slope * slope);
-        let sin2 = 1.0 - cos2;
-        let sigma_n2 = var_line * cos2;
-        let shift = 1.5 * curv * sin2 * sigma_n2 + slope * sigma_n2 * dlna;
+        let cos2 = 1.0 / (1.0 + f.slope * f.slope);
+        let sigma_n2 = f.var * cos2;
+        let shift = 1.5 * f.curv * (1.0 - cos2) * sigma_n2 + f.slope * sigma_n2 * f.dlna;
         out.push(Profile {
             centre: p.centre - shift,
             ..*p
@@ -560,7 +597,7 @@ mod tests {
                 &p,
                 true,
                 &Params {
-                    oblique_correction: false,
+                    oblique_correction: true,
                     ..Params::default()
                 },
                 None,
