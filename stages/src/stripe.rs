@@ -592,16 +592,16 @@ mod tests {
         for g in [0.0, 0.01] {
             let (data, w, h, c) = curved(k, g, sigma_n);
             let p = Plane { w, h, data: &data };
-            let res = measure(&p, true, &Params::default(), None, None).expect("stripe");
+            let res = measure(&p, true, &Params::default(), None, Some(())).expect("stripe");
             let raw = measure(
                 &p,
                 true,
                 &Params {
-                    oblique_correction: true,
+                    oblique_correction: false,
                     ..Params::default()
                 },
                 None,
-                None,
+                Some(()),
             )
             .expect("stripe");
             // Along-row errors converted to the distance across the stripe.
