@@ -240,8 +240,7 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
             (radial.iter().map(|v| v * v).sum::<f64>() / radial.len().max(1) as f64).sqrt();
         scan_noise_mm = Some(sigma_r);
         if let Some((g, jtj_inv)) = sphere_fit::sensitivity(&points_at, &theta0, &steps, &c_true) {
-            let idx: Vec<usize> = (0..8).chain(xi..xi + 6).chain(pi..pi + 3).collect();
-            let sigma = DMatrix::from_fn(17, 17, |a, b| bound.full_cov[(idx[a], idx[b])]);
+            let sigma = cloud::theta_covariance(&bound.full_cov, xi, pi);
             let cov = &g * sigma * g.transpose() + jtj_inv * (sigma_r * sigma_r);
             let c = s.center_mm;
             figures.push(Figure {

@@ -504,10 +504,7 @@ fn with_calibration_uncertainty(mut scan: Scan, refined: &Refined) -> Scan {
     else {
         return scan;
     };
-    let idx: Vec<usize> = (0..8).chain(xi..xi + 6).chain(pi..pi + 3).collect();
-    let sigma = nalgebra::DMatrix::from_fn(idx.len(), idx.len(), |a, b| {
-        refined.full_cov[(idx[a], idx[b])]
-    });
+    let sigma = cloud::theta_covariance(&refined.full_cov, xi, pi);
     let cal = &g * sigma * g.transpose();
     let s = &mut scan.sphere;
     for k in 0..3 {

@@ -119,6 +119,20 @@ pub const THETA_STEPS: [f64; THETA_LEN] = [
     1e-5,
 ];
 
+/// The covariance of θ out of a joint covariance whose camera block starts at 0, X at
+/// `x_index` and the plane `[a, b, d]` at `plane_index`.
+pub fn theta_covariance(
+    full: &nalgebra::DMatrix<f64>,
+    x_index: usize,
+    plane_index: usize,
+) -> nalgebra::DMatrix<f64> {
+    let idx: Vec<usize> = (0..8)
+        .chain(x_index..x_index + 6)
+        .chain(plane_index..plane_index + 3)
+        .collect();
+    nalgebra::DMatrix::from_fn(THETA_LEN, THETA_LEN, |a, b| full[(idx[a], idx[b])])
+}
+
 /// θ at a calibration (zero perturbations of X and of the normal).
 pub fn theta(camera: &Camera, d_mm: f64) -> [f64; THETA_LEN] {
     let c = crate::solve::params::camera_params(camera);

@@ -162,3 +162,31 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     ],
     outputs: &[crate::stage::port("poses", "Poses")],
 };
+
+/// Reprojection RMS (of the 2-D distance) of every view and over all views, pixels, for
+/// observations `obs` (one list per view, as the views' points).
+pub fn reprojection_rms(
+    camera: &Camera,
+    poses: &[Iso3],
+    views: &[ViewObs],
+    obs: &[Vec<Vector2<f64>>],
+) -> (Vec<f64>, f64) {
+    let mut per_view = Vec::with_capacity(views.len());
+    let (mut total, mut count) = (0.0, 0usize);
+    for ((view, pose), o) in views.iter().zip(poses).zip(obs) {
+        let ssr: f64 = view
+            .world_mm
+            .iter()
+            .zip(o)
+            .map(|(w, m)| {
+                camera
+                    .project(&(pose * nalgebra::Point3::new(w.x, w.y, 0.0)))
+                    .map_or(f64::NAN, |q| (q - m).norm_squared())
+            })
+            .sum();
+        total += ssr;
+        count += view.world_mm.len();
+        per_view.push((ssr / view.world_mm.len().max(1) as f64).sqrt());
+    }
+    (per_view, (total / count.max(1) as f64).sqrt())
+}

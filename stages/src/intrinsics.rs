@@ -220,15 +220,7 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
         if round > 0 {
             // Remove the centroid bias predicted by the current estimate.
             for (v, view) in views.iter().enumerate() {
-                for k in 0..view.world_mm.len() {
-                    let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
-                    if r > 0.0
-                        && let Some(d) =
-                            centroid_bias::offset(&camera, &poses[v], view.world_mm[k], r)
-                    {
-                        obs[v][k] = view.pixel[k] - d;
-                    }
-                }
+                centroid_bias::correct_view(&camera, &poses[v], view, &mut obs[v]);
             }
         }
         let mut x0 = camera_params(&camera).to_vec();
@@ -273,28 +265,13 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
     for (j, sd) in camera_sd.iter_mut().enumerate() {
         *sd = (cov[(j, j)] * s2).max(0.0).sqrt();
     }
-    let mut view_rms_px = Vec::new();
-    let mut total = 0.0;
-    let mut count = 0usize;
-    for (v, view) in views.iter().enumerate() {
-        let mut s = 0.0;
-        for k in 0..view.world_mm.len() {
-            let w = view.world_mm[k];
-            let q = camera
-                .project(&(poses[v] * Point3::new(w.x, w.y, 0.0)))
-                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
-            s += (q - obs[v][k]).norm_squared();
-        }
-        total += s;
-        count += view.world_mm.len();
-        view_rms_px.push((s / view.world_mm.len().max(1) as f64).sqrt());
-    }
+    let (view_rms_px, rms_px) = crate::extrinsics::reprojection_rms(&camera, &poses, views, &obs);
     Ok(Estimate {
         camera,
         camera_sd,
         poses,
         view_rms_px,
-        rms_px: (total / count.max(1) as f64).sqrt(),
+        rms_px,
         corrected: obs,
     })
 }

@@ -410,25 +410,12 @@ pub fn refine(
     let (mut problem, x0, fixed) = build(obs, start, params, fix_camera, stage)?;
     let use_plane = problem.layout.plane;
     let mut x = x0;
-    let mut sol = None;
     for _round in 0..params.rounds.max(1) {
         if params.centroid_bias {
             let cam = camera_from(&x[..CAMERA_LEN]);
             for v in 0..n_views {
-                let pose = if robot || sol.is_some() {
-                    problem.pose(&x, v)
-                } else {
-                    start.poses[v]
-                };
-                let view = &obs.views[v];
-                for k in 0..view.world_mm.len() {
-                    let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
-                    if r > 0.0
-                        && let Some(d) = centroid_bias::offset(&cam, &pose, view.world_mm[k], r)
-                    {
-                        problem.circles[v][k] = view.pixel[k] - d;
-                    }
-                }
+                let pose = problem.pose(&x, v);
+                centroid_bias::correct_view(&cam, &pose, &obs.views[v], &mut problem.circles[v]);
             }
         }
         let s = lm::solve(&problem, &x, &fixed, &lm::Options::default()).map_err(|e| {
@@ -461,7 +448,6 @@ pub fn refine(
         if n_s > 0 {
             problem.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
         }
-        sol = Some(s);
     }
     // Information at the final weights.
     let s = lm::solve(
@@ -516,22 +502,8 @@ pub fn refine(
     } else {
         (None, None, None, None)
     };
-    let mut view_rms_px = Vec::new();
-    let (mut total, mut count) = (0.0, 0usize);
-    for v in 0..n_views {
-        let view = &obs.views[v];
-        let mut ssr = 0.0;
-        for k in 0..view.world_mm.len() {
-            let w = view.world_mm[k];
-            let q = camera
-                .project(&(poses[v] * Point3::new(w.x, w.y, 0.0)))
-                .unwrap_or(Vector2::new(f64::NAN, f64::NAN));
-            ssr += (q - problem.circles[v][k]).norm_squared();
-        }
-        total += ssr;
-        count += view.world_mm.len();
-        view_rms_px.push((ssr / view.world_mm.len().max(1) as f64).sqrt());
-    }
+    let (view_rms_px, rms_px) =
+        crate::extrinsics::reprojection_rms(&camera, &poses, obs.views, &problem.circles);
     Ok(Refined {
         camera,
         hand_eye,
@@ -552,7 +524,7 @@ pub fn refine(
         circle_sigma_px: problem.sigma_circle,
         stripe_sigma_px: use_plane.then_some(problem.sigma_stripe),
         view_rms_px,
-        rms_px: (total / count.max(1) as f64).sqrt(),
+        rms_px,
     })
 }
 
