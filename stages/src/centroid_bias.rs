@@ -48,6 +48,25 @@ pub fn offset(
     Some(Vector2::new(cx, cy) / (3.0 * area2))
 }
 
+/// Removes the predicted bias from a view's observed centroids, where the view gives the
+/// circles' radii (points without a radius, or whose rim leaves the camera's front, keep the
+/// value in `corrected`).
+pub fn correct_view(
+    camera: &Camera,
+    pose_cam_world: &Iso3,
+    view: &crate::extrinsics::ViewObs,
+    corrected: &mut [Vector2<f64>],
+) {
+    for (k, out) in corrected.iter_mut().enumerate() {
+        let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
+        if r > 0.0
+            && let Some(d) = offset(camera, pose_cam_world, view.world_mm[k], r)
+        {
+            *out = view.pixel[k] - d;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -74,24 +93,5 @@ mod tests {
         let o = offset(&cam, &tilted, Vector2::zeros(), 2.0).expect("in front");
         // Order of magnitude of the paper's 0.07–0.15 px on a tilted board.
         assert!(o.norm() > 0.01 && o.norm() < 1.0, "{o:?}");
-    }
-}
-
-/// Removes the predicted bias from a view's observed centroids, where the view gives the
-/// circles' radii (points without a radius, or whose rim leaves the camera's front, keep the
-/// value in `corrected`).
-pub fn correct_view(
-    camera: &Camera,
-    pose_cam_world: &Iso3,
-    view: &crate::extrinsics::ViewObs,
-    corrected: &mut [Vector2<f64>],
-) {
-    for (k, out) in corrected.iter_mut().enumerate() {
-        let r = view.radius_mm.get(k).copied().unwrap_or(0.0);
-        if r > 0.0
-            && let Some(d) = offset(camera, pose_cam_world, view.world_mm[k], r)
-        {
-            *out = view.pixel[k] - d;
-        }
     }
 }
