@@ -200,6 +200,35 @@ fn handeye_exact_and_joint_refine_exact() {
         let (r, t) = pose_difference(&est, &truth);
         assert!(r < 1e-9 && t < 1e-6, "linear: {r} rad {t} mm");
     }
+    // The hand-eye stage (linear, then refined on the images with the camera held).
+    {
+        use robocal_stages::stage::Stage;
+        let v = views(&cam, &poses, true);
+        let out = handeye::HandEye::run(
+            &handeye::Params::default(),
+            handeye::Input {
+                camera: &cam,
+                camera_rms_px: 1e-3,
+                views: &v,
+                robot: &robot,
+                poses: &poses,
+                board_centre_mm: Point3::new(20.0, 15.0, 0.0),
+            },
+        )
+        .expect("hand-eye");
+        assert!(
+            !out.robot_inaccurate && out.chain_rms_px < 1e-9,
+            "{}",
+            out.chain_rms_px
+        );
+        for (est, truth) in [
+            (out.refined.hand_eye.expect("X"), hand_eye()),
+            (out.refined.robot_world.expect("Z"), robot_world()),
+        ] {
+            let (r, t) = pose_difference(&est, &truth);
+            assert!(r < 1e-9 && t < 1e-6, "handeye refined: {r} rad {t} mm");
+        }
+    }
     // Joint refinement from a perturbed start, with exact circles (bias included) and stripes.
     let v = views(&cam, &poses, true);
     let s = stripes(&cam, &poses, plane());
