@@ -11,7 +11,8 @@
 //! - `poses [{pose, used, rotvec_rad, t_mm, reprojection_rms_px}]` (A_i = T_C←W), `used: false`
 //!   with a `reason` for a rejected view; `reprojection_rms_px`.
 //!
-//! Keys whose inputs the session lacks are absent.
+//! Keys whose inputs the session lacks are absent. `format` names the layout
+//! (`robocal-calibration/1`).
 
 use robocal_stages::calibrate::Calibration;
 use robocal_stages::geometry::{Iso3, rotvec};
@@ -35,6 +36,9 @@ fn transform(p: &Iso3, sd: Option<[f64; 6]>) -> Value {
     Value::Object(m)
 }
 
+/// The version of this document's layout; a change of keys or units changes it.
+pub const FORMAT: &str = "robocal-calibration/1";
+
 /// The JSON document of a calibration.
 pub fn json(cal: &Calibration) -> Value {
     let r = &cal.refined;
@@ -42,6 +46,7 @@ pub fn json(cal: &Calibration) -> Value {
     let d = r.camera.distortion;
     let sd = r.camera_sd;
     let mut doc = Map::new();
+    doc.insert("format".into(), json!(FORMAT));
     doc.insert("session_id".into(), json!(cal.session_id));
     doc.insert(
         "intrinsics".into(),

@@ -56,6 +56,7 @@ fn paper_session_within_its_bound() {
         "every parameter scored, the sphere included"
     );
     let json = robocal::report::json(&cal);
+    assert_eq!(json["format"], "robocal-calibration/1");
     for key in [
         "intrinsics",
         "hand_eye",
