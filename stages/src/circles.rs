@@ -79,6 +79,12 @@ pub fn detect(
     target: &Target,
     params: &Params,
 ) -> std::result::Result<Vec<Circle>, String> {
+    if image.width < 8 || image.height < 8 || image.data.len() != image.width * image.height {
+        return Err(format!(
+            "a {} × {} image cannot hold a grid",
+            image.width, image.height
+        ));
+    }
     let ink = ink(image, target.polarity);
     let blobs = blobs(&ink, image.width, image.height, params);
     if blobs.len() < (target.rows * target.cols) as usize {

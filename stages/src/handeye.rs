@@ -82,7 +82,11 @@ pub fn check_motion(robot: &[Iso3], params: &Params) -> Result<()> {
             params.min_rotation_deg
         )));
     }
-    let a0 = axes[0];
+    let Some(&a0) = axes.first() else {
+        return Err(degenerate(
+            "too little rotation: no two poses differ by a measurable rotation",
+        ));
+    };
     let spread = axes
         .iter()
         .map(|a| a.cross(&a0).norm().min(1.0).asin())
