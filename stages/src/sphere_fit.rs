@@ -47,7 +47,7 @@ impl Default for Params {
             samples: 500,
             diameter_tolerance: 0.1,
             min_sheet_angle_deg: 45.0,
-            max_view_angle_deg: 60.0,
+            max_view_angle_deg: 80.0,
         }
     }
 }
