@@ -9,7 +9,8 @@
 //! - `sphere {center_base_mm, diameter_mm, ps_mm, pf_mm, rms_mm}` with `center_base_mm_sd`,
 //!   `diameter_mm_sd`;
 //! - `poses [{pose, used, rotvec_rad, t_mm, reprojection_rms_px}]` (A_i = T_C←W), `used: false`
-//!   with a `reason` for a rejected view; `reprojection_rms_px`.
+//!   with a `reason` for a rejected view (and `stripe_problem` where a used view's stripe could
+//!   not be measured); `reprojection_rms_px`.
 //!
 //! Keys whose inputs the session lacks are absent. `format` names the layout
 //! (`robocal-calibration/1`).
@@ -104,11 +105,15 @@ pub fn json(cal: &Calibration) -> Value {
         .map(|p| match (&p.rejected, &p.pose_cam_world) {
             (None, Some(a)) => {
                 let (rv, t) = pose_json(a);
-                json!({
+                let mut v = json!({
                     "pose": p.pose, "used": true, "rotvec_rad": rv, "t_mm": t,
                     "reprojection_rms_px": p.reprojection_rms_px, "circles": p.circles,
                     "stripe_points": p.stripe_points,
-                })
+                });
+                if let Some(why) = &p.stripe_problem {
+                    v["stripe_problem"] = json!(why);
+                }
+                v
             }
             (reason, _) => json!({
                 "pose": p.pose, "used": false,

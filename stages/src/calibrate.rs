@@ -1,9 +1,9 @@
 //! The calibration stages in their natural order, for one session — what `robocal calibrate`
 //! runs until the YAML DAG of the pipeline takes over:
 //!
-//! `decode` → `circles` (and `stripe`) per pose → `intrinsics` → `extrinsics` → `handeye`
-//! (robot sessions) → `laser_plane` (with stripe images) → `joint_refine` → `cloud` →
-//! `sphere_fit` (with a scan).
+//! `decode` → `circles` (and `stripe`) per pose → `intrinsics` → `extrinsics` → `laser_plane`
+//! (with stripe images) → `handeye` (robot sessions) → `joint_refine` → `cloud` → `sphere_fit`
+//! (with a scan).
 //!
 //! A view whose grid cannot be identified is left out with its reason; the session goes on
 //! without it. Images are decoded, used and dropped pose by pose.
