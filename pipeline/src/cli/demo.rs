@@ -1,12 +1,16 @@
 //! `robocal demo`: the main job on an embedded default. Until the pipeline exists this
 //! simulates the demo archive (a week of the `paper` cell, configs/scenarios/demo.yaml) when it
-//! is absent, and checks every session in it with the strict reader.
+//! is absent, checks every session in it with the strict reader, and calibrates each (sessions
+//! in parallel), one line per night: focal length, X translation, laser-plane d and the
+//! reference sphere's size error PS.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
+use rayon::prelude::*;
 use robocal_datasets::scenario::Scenario;
+use robocal_stages::calibrate::{Params, calibrate};
 use robocal_stages::session::Session;
 
 /// The demo scenario, compiled in so the command works from any directory.
@@ -64,16 +68,42 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         scenario.write_archive(&a.archive)?;
     }
     let sessions = find_sessions(&a.archive)?;
-    let mut bad = 0;
-    for dir in &sessions {
-        match Session::read(dir) {
-            Ok(s) => println!(
-                "{}  {}  {} poses, {} scan frames",
+    // Read and calibrate in parallel; print in archive order.
+    let results: Vec<Result<String, String>> = sessions
+        .par_iter()
+        .map(|dir| {
+            let s = Session::read(dir).map_err(|e| e.to_string())?;
+            let cal =
+                calibrate(&s, &Params::default()).map_err(|e| format!("{}: {e}", dir.display()))?;
+            let r = &cal.refined;
+            let x = r.hand_eye.map(|x| x.translation.vector);
+            let ps = match &cal.scan {
+                Some(Ok(scan)) => scan
+                    .sphere
+                    .ps_mm
+                    .map_or("no certificate".into(), |p| format!("PS {p:+.4} mm")),
+                Some(Err(e)) => format!("no sphere: {e}"),
+                None => "no scan".into(),
+            };
+            Ok(format!(
+                "{}  {}  {} poses  fu {:.3} px  X t [{}] mm  plane d {} mm  {}",
                 s.meta.recorded_at.utc_date(),
                 s.meta.session_id,
-                s.poses.len(),
-                s.scan.as_ref().map_or(0, Vec::len)
-            ),
+                cal.poses.iter().filter(|p| p.rejected.is_none()).count(),
+                r.camera.intrinsics.fu,
+                x.map_or("–".into(), |t| format!(
+                    "{:.3}, {:.3}, {:.3}",
+                    t.x, t.y, t.z
+                )),
+                r.plane.map_or("–".into(), |(_, d)| format!("{d:.4}")),
+                ps
+            ))
+        })
+        .collect();
+    let mut bad = 0;
+    for r in &results {
+        match r {
+            Ok(line) => println!("{line}"),
             Err(e) => {
                 bad += 1;
                 eprintln!("{e}");
@@ -81,7 +111,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         }
     }
     println!(
-        "{} sessions in {}, {} invalid",
+        "{} sessions in {}, {} could not be read or calibrated",
         sessions.len(),
         a.archive.display(),
         bad

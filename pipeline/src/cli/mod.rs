@@ -23,8 +23,8 @@ pub enum Command {
     /// Simulate sessions (robocal-session/1 with truth.yaml): one from a preset, or a
     /// multi-night archive from a scenario.
     Simulate(simulate::Args),
-    /// Simulate the embedded demo archive (configs/scenarios/demo.yaml) if it is absent, and
-    /// check every session in it.
+    /// Simulate the embedded demo archive (configs/scenarios/demo.yaml) if it is absent, then
+    /// check and calibrate every session in it.
     Demo(demo::Args),
     /// Calibrate one session: camera, X, Z, laser plane and the reference sphere.
     Calibrate(calibrate::Args),
