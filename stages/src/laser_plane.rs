@@ -70,6 +70,24 @@ fn robust_sigma(r: &[f64]) -> f64 {
     1.4826 * a.get(a.len() / 2).copied().unwrap_or(0.0)
 }
 
+/// The entries of `v` still kept.
+fn selected<T: Copy>(v: &[T], keep: &[bool]) -> Vec<T> {
+    v.iter()
+        .zip(keep)
+        .filter(|(_, k)| **k)
+        .map(|(x, _)| *x)
+        .collect()
+}
+
+/// Keeps the points whose residual is within `sigmas` robust sigmas of the kept ones' (the
+/// sigma floored at `floor`, for exact data).
+fn retrim(res: &[f64], keep: &mut [bool], sigmas: f64, floor: f64) {
+    let s = robust_sigma(&selected(res, keep)).max(floor);
+    for (k, r) in keep.iter_mut().zip(res) {
+        *k = r.abs() <= sigmas * s;
+    }
+}
+
 /// Fits the plane from each view's stripe pixels and board pose.
 pub fn fit(
     camera: &Camera,
@@ -96,12 +114,7 @@ pub fn fit(
         // Robust line per view.
         let mut keep = vec![true; pts.len()];
         for _ in 0..3 {
-            let sel: Vec<Vector3<f64>> = pts
-                .iter()
-                .zip(&keep)
-                .filter(|(_, k)| **k)
-                .map(|(p, _)| *p)
-                .collect();
+            let sel = selected(&pts, &keep);
             if sel.len() < 5 {
                 break;
             }
@@ -111,23 +124,9 @@ pub fn fit(
                 .iter()
                 .map(|p| ((p - c) - dir * dir.dot(&(p - c))).norm())
                 .collect();
-            let kept_res: Vec<f64> = res
-                .iter()
-                .zip(&keep)
-                .filter(|(_, k)| **k)
-                .map(|(r, _)| *r)
-                .collect();
-            let s = robust_sigma(&kept_res).max(1e-9);
-            for (k, r) in keep.iter_mut().zip(&res) {
-                *k = *r <= params.trim_sigmas * s;
-            }
+            retrim(&res, &mut keep, params.trim_sigmas, 1e-9);
         }
-        let sel: Vec<Vector3<f64>> = pts
-            .iter()
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|(p, _)| *p)
-            .collect();
+        let sel = selected(&pts, &keep);
         if sel.len() >= 5 {
             let (_, e) = scatter(&sel);
             directions.push(e.eigenvectors.column(order(&e)[2]).into_owned());
@@ -150,24 +149,18 @@ pub fn fit(
         .map(|d| d.cross(&directions[0]).norm())
         .fold(0.0f64, f64::max);
     // Lines of different poses must not all be parallel (then only a pencil of planes fits).
-    let (c0, e0) = scatter(&all);
+    let (_, e0) = scatter(&all);
     let o = order(&e0);
     if spread < 0.02 && e0.eigenvalues[o[1]] < 1e-6 * e0.eigenvalues[o[2]] {
         return Err(degenerate(
             "the stripe lines of all poses are parallel and coplanar: the plane is not determined",
         ));
     }
-    let _ = c0;
     let mut keep = vec![true; all.len()];
     let mut normal = Vector3::z();
     let mut d = 0.0;
     for _ in 0..4 {
-        let sel: Vec<Vector3<f64>> = all
-            .iter()
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|(p, _)| *p)
-            .collect();
+        let sel = selected(&all, &keep);
         let (c, e) = scatter(&sel);
         normal = e.eigenvectors.column(order(&e)[0]).into_owned().normalize();
         d = -normal.dot(&c);
@@ -176,16 +169,7 @@ pub fn fit(
             d = -d;
         }
         let res: Vec<f64> = all.iter().map(|p| normal.dot(p) + d).collect();
-        let kept_res: Vec<f64> = res
-            .iter()
-            .zip(&keep)
-            .filter(|(_, k)| **k)
-            .map(|(r, _)| *r)
-            .collect();
-        let s = robust_sigma(&kept_res).max(1e-12);
-        for (k, r) in keep.iter_mut().zip(&res) {
-            *k = r.abs() <= params.trim_sigmas * s;
-        }
+        retrim(&res, &mut keep, params.trim_sigmas, 1e-12);
     }
     let mut kept = vec![Vec::new(); poses.len()];
     let mut ssr = 0.0;
