@@ -309,10 +309,29 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     let refined = match &hand_eye {
         Some(h) if h.robot_inaccurate => {
             warnings.push(format!(
-                "handeye: the robot's poses disagree with the images ({:.3} px RMS through the robot against {:.3} px for the camera alone); the camera is kept from intrinsics, X and Z are fitted in pose space, and joint_refine is skipped",
+                "handeye: the robot's poses disagree with the images ({:.3} px RMS through the robot against {:.3} px for the camera alone); the camera and laser plane come from the images alone, X and Z are fitted in pose space, and the one-stage joint refinement is not used",
                 h.chain_rms_px, camera_alone.rms_px
             ));
-            h.refined.clone()
+            // The camera and the plane from the images alone: the joint model without the
+            // robot (a free pose per view), then X and Z from the pose-space fit.
+            let mut r = JointRefine::run(
+                &params.joint_refine,
+                joint_refine::Input {
+                    observations: Observations {
+                        views: &views,
+                        stripes: &stripes,
+                        robot: None,
+                    },
+                    start: &start,
+                },
+            )?;
+            r.hand_eye = h.refined.hand_eye;
+            r.robot_world = h.refined.robot_world;
+            r.hand_eye_sd = h.refined.hand_eye_sd;
+            r.robot_world_sd = h.refined.robot_world_sd;
+            r.hand_eye_cov = h.refined.hand_eye_cov.clone();
+            r.x_index = None;
+            r
         }
         _ => JointRefine::run(
             &params.joint_refine,

@@ -159,13 +159,15 @@ pub fn linear(robot: &[Iso3], cam: &[Iso3], params: &Params) -> Result<(Iso3, Is
 /// Pose-space refinement of X and Z, for robots whose pose errors dwarf the image noise: the
 /// views' own poses `A_i` are taken as measured, and X, Z minimise the disagreement of the
 /// chain `X⁻¹·T_i⁻¹·Z` with them — the rotation angle (rad) and the displacement of the board's
-/// centre `centre_w` (mm), each whitened by its own RMS (two rounds of re-weighting).
+/// centre `centre_w` (mm), each whitened by its own RMS (three rounds of re-weighting).
+/// Returns X, Z and the covariance of `[X rot, X t, Z rot, Z t]` (rotations about the axes of
+/// H resp. B).
 pub fn refine_pose_space(
     robot: &[Iso3],
     cam: &[Iso3],
     start: (Iso3, Iso3),
     centre_w: nalgebra::Point3<f64>,
-) -> Result<(Iso3, Iso3)> {
+) -> Result<(Iso3, Iso3, nalgebra::DMatrix<f64>)> {
     use crate::solve::lm::{self, Residuals};
     use crate::solve::params::PoseParam;
     struct P<'a> {
@@ -233,7 +235,21 @@ pub fn refine_pose_space(
         p.sigma_rad = (sr / dof).sqrt().max(1e-9);
         p.sigma_mm = (st / dof).sqrt().max(1e-6);
     }
-    Ok((p.xp.pose(&x[..6]), p.zp.pose(&x[6..])))
+    // Covariance at the final weights.
+    let at = lm::solve(
+        &p,
+        &x,
+        &[false; 12],
+        &lm::Options {
+            max_iterations: 0,
+            ..Default::default()
+        },
+    )
+    .map_err(|e| degenerate(format!("pose-space refinement: {e:?}")))?;
+    let cov = at
+        .covariance_unit(12)
+        .ok_or_else(|| degenerate("pose-space refinement: singular information"))?;
+    Ok((p.xp.pose(&x[..6]), p.zp.pose(&x[6..]), cov))
 }
 
 /// Stage `handeye`.
@@ -301,7 +317,7 @@ impl crate::stage::Stage for HandEye {
                 chain_rms_px,
             });
         }
-        let (x, z) = refine_pose_space(i.robot, i.poses, linear, i.board_centre_mm)?;
+        let (x, z, cov) = refine_pose_space(i.robot, i.poses, linear, i.board_centre_mm)?;
         let start = Start {
             hand_eye: Some(x),
             robot_world: Some(z),
@@ -314,8 +330,14 @@ impl crate::stage::Stage for HandEye {
             true,
             "handeye",
         )?;
+        let sd = |o: usize| std::array::from_fn(|k| cov[(o + k, o + k)].max(0.0).sqrt());
         r.hand_eye = Some(x);
         r.robot_world = Some(z);
+        r.hand_eye_sd = Some(sd(0));
+        r.robot_world_sd = Some(sd(6));
+        r.hand_eye_cov = Some(cov);
+        // The joint covariance does not describe the pose-space X: nothing to propagate.
+        r.x_index = None;
         r.poses = i.poses.to_vec();
         Ok(Output {
             linear,

@@ -183,3 +183,50 @@ fn bench_and_flange_sessions_report_what_they_have() {
         );
     }
 }
+
+#[test]
+fn a_noisy_robot_keeps_the_camera_and_plane_from_the_images() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cell = Cell::preset("paper").expect("preset");
+    let mut opts = Options::new(31);
+    opts.scan_frames = 20;
+    // 0.005° on every encoder: about 0.04 mm at the flange, 0.5 px through the robot — far
+    // above the images' 0.006 px.
+    opts.encoder_sigma_deg = 0.005;
+    let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
+    let cal =
+        calibrate(&Session::read(&dir).expect("reads"), &Params::default()).expect("calibrates");
+    assert!(cal.robot_inaccurate, "flagged");
+    assert!(
+        cal.warnings.iter().any(|w| w.contains("pose space")),
+        "{:?}",
+        cal.warnings
+    );
+    let truth = Truth::read(&dir.join("truth.yaml")).expect("truth");
+    // The camera and the plane are those of the images alone, at their own precision (the
+    // bench bound on paper: fu ≈ 3e-5 relative, plane 0.003° and 0.002 mm; 5× margin).
+    let k = cal.camera().intrinsics;
+    assert!(
+        cal.refined.camera_sd[0] > 0.0,
+        "the camera's uncertainty is reported"
+    );
+    assert!(
+        (k.fu - truth.camera.intrinsics.fu).abs() / k.fu < 1.5e-4,
+        "fu {}",
+        k.fu
+    );
+    let plane = truth.laser_plane.expect("plane truth");
+    let (n, d) = cal.refined.plane.expect("the plane is estimated");
+    assert!(n.dot(&plane.normal).acos().to_degrees() < 0.015, "normal");
+    assert!((d - plane.d_mm).abs() < 0.01, "d {d} vs {}", plane.d_mm);
+    // X comes from the pose-space fit, within the robot's own error (0.04 mm, 0.005°).
+    let (x, xt) = (
+        cal.refined.hand_eye.expect("X"),
+        truth.hand_eye.expect("X truth"),
+    );
+    assert!(
+        (x.translation.vector - xt.translation.vector).norm() < 0.2,
+        "X {x:?}"
+    );
+    assert!(matches!(cal.scan, Some(Ok(_))), "the sphere is measured");
+}
