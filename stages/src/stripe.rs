@@ -236,6 +236,9 @@ fn fwhm(p: &Plane<'_>, along_rows: bool, line: usize, k: usize, w: usize) -> f64
     (b - a + 1) as f64
 }
 
+/// Measures every line's profile: the best ridge, its width checked against the stripe's, the
+/// centroid (re-centred once) over ±`window_sigmas` widths; on the board, windows touching a
+/// print edge are dropped; on the scan, oblique profiles are corrected.
 fn measure(
     p: &Plane<'_>,
     along_rows: bool,
