@@ -81,3 +81,31 @@ fn zhang_published_camera() {
     // Zhang reports about 0.33 px of residual on these corners.
     assert!(est.rms_px < 0.4, "rms {}", est.rms_px);
 }
+
+#[test]
+fn zhang_published_pinhole_camera() {
+    // all-calibration-results.txt: Zhang's solution without distortion, α 867.307,
+    // γ 0.05411, β 867.194, u0 299.159, v0 218.676.
+    let params = Params {
+        distortion: DistortionModel::None,
+        centroid_bias: false,
+    };
+    let est = intrinsics::estimate(&views(), &params).expect("calibrates");
+    let k = est.camera.intrinsics;
+    eprintln!(
+        "zhang pinhole: fu {:.3} fv {:.3} u0 {:.3} v0 {:.3} rms {:.4}",
+        k.fu, k.fv, k.u0, k.v0, est.rms_px
+    );
+    // His skew is 0.054 px, a quarter of the distorted model's: dropping it moves the rest by
+    // far less than their standard deviations (2–3 px here). Measured: within 0.08 px.
+    for (ours, his) in [
+        (k.fu, 867.307),
+        (k.fv, 867.194),
+        (k.u0, 299.159),
+        (k.v0, 218.676),
+    ] {
+        assert!((ours - his).abs() < 0.5, "{ours} vs {his}");
+    }
+    // Without distortion the same corners fit 3× worse (Zhang: ≈ 1.1 px).
+    assert!(est.rms_px > 1.0 && est.rms_px < 1.2, "rms {}", est.rms_px);
+}
