@@ -93,11 +93,12 @@ fn zhang_published_pinhole_camera() {
     let est = intrinsics::estimate(&views(), &params).expect("calibrates");
     let k = est.camera.intrinsics;
     eprintln!(
-        "zhang pinhole: fu {:.3} fv {:.3} u0 {:.3} v0 {:.3} rms {:.4}",
-        k.fu, k.fv, k.u0, k.v0, est.rms_px
+        "zhang pinhole: fu {:.3} fv {:.3} u0 {:.3} v0 {:.3} rms {:.4}; sd {:?}",
+        k.fu, k.fv, k.u0, k.v0, est.rms_px, est.camera_sd
     );
     // His skew is 0.054 px, a quarter of the distorted model's: dropping it moves the rest by
-    // far less than their standard deviations (2–3 px here). Measured: within 0.08 px.
+    // far less than their standard deviations (fu, fv 5 px; u0, v0 1.2–1.5 px here).
+    // Measured: within 0.08 px.
     for (ours, his) in [
         (k.fu, 867.307),
         (k.fv, 867.194),
