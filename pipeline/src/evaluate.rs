@@ -215,16 +215,7 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
     ) {
         let s = &scan.sphere;
         // Every kept point: its pixel and its frame's T_B←H.
-        let mut obs = Vec::new();
-        for f in &scan.points {
-            let t = f.pose_base_cam * r.hand_eye.unwrap_or_else(Iso3::identity).inverse();
-            obs.extend(f.pixels.iter().map(|&pixel| cloud::Observed {
-                pixel,
-                pose_base_flange: t,
-            }));
-        }
-        let kept: Vec<cloud::Observed> =
-            s.kept.iter().filter_map(|&k| obs.get(k).copied()).collect();
+        let kept = scan.kept_observations(&r.hand_eye.unwrap_or_else(Iso3::identity));
         let np = NormalParam::new(nt);
         let theta0 = cloud::theta(&cam_true, dt);
         let points_at = |th: &[f64]| cloud::points_at(&kept, &x_true, &np, th);

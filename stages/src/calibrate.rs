@@ -69,6 +69,26 @@ pub struct Scan {
     pub sphere: sphere_fit::Fit,
 }
 
+impl Scan {
+    /// The points the sphere fit kept, as observed: stripe pixel and the frame's T_B←H
+    /// (recovered from the frame's T_B←C with the X it was measured with).
+    pub fn kept_observations(&self, hand_eye: &Iso3) -> Vec<cloud::Observed> {
+        let mut obs = Vec::new();
+        for f in &self.points {
+            let t = f.pose_base_cam * hand_eye.inverse();
+            obs.extend(f.pixels.iter().map(|&pixel| cloud::Observed {
+                pixel,
+                pose_base_flange: t,
+            }));
+        }
+        self.sphere
+            .kept
+            .iter()
+            .filter_map(|&k| obs.get(k).copied())
+            .collect()
+    }
+}
+
 /// The calibration of a session.
 #[derive(Debug, Clone)]
 pub struct Calibration {
@@ -501,20 +521,7 @@ fn with_calibration_uncertainty(mut scan: Scan, refined: &Refined) -> Scan {
     ) else {
         return scan;
     };
-    let mut obs = Vec::new();
-    for f in &scan.points {
-        let t = f.pose_base_cam * x.inverse();
-        obs.extend(f.pixels.iter().map(|&pixel| cloud::Observed {
-            pixel,
-            pose_base_flange: t,
-        }));
-    }
-    let kept: Vec<cloud::Observed> = scan
-        .sphere
-        .kept
-        .iter()
-        .filter_map(|&k| obs.get(k).copied())
-        .collect();
+    let kept = scan.kept_observations(&x);
     let np = crate::solve::params::NormalParam { n0: n, e1, e2 };
     let theta = cloud::theta(&refined.camera, d);
     let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th);

@@ -11,6 +11,7 @@ use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector2, Vector3};
 
 use crate::camera::Camera;
 use crate::geometry::Iso3;
+use crate::solve::robust_sigma;
 use crate::{Error, Result};
 
 /// Parameters of `laser_plane`.
@@ -61,13 +62,6 @@ fn order(e: &SymmetricEigen<f64, nalgebra::U3>) -> [usize; 3] {
     let mut idx = [0, 1, 2];
     idx.sort_by(|&a, &b| e.eigenvalues[a].total_cmp(&e.eigenvalues[b]));
     idx
-}
-
-/// Robust sigma of residuals: 1.4826 × median absolute value.
-fn robust_sigma(r: &[f64]) -> f64 {
-    let mut a: Vec<f64> = r.iter().map(|x| x.abs()).collect();
-    a.sort_by(f64::total_cmp);
-    1.4826 * a.get(a.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// The entries of `v` still kept.

@@ -280,12 +280,8 @@ fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params
             .iter()
             .map(|p| (p.coords - c).norm() - x[3])
             .collect();
-        let mut inl_res: Vec<f64> = inl
-            .iter()
-            .map(|p| ((p.coords - c).norm() - x[3]).abs())
-            .collect();
-        inl_res.sort_by(f64::total_cmp);
-        let sigma = 1.4826 * inl_res[inl_res.len() / 2];
+        let inl_res: Vec<f64> = inl.iter().map(|p| (p.coords - c).norm() - x[3]).collect();
+        let sigma = crate::solve::robust_sigma(&inl_res);
         let next: Vec<usize> = (0..points.len())
             .filter(|&k| res[k].abs() <= params.trim_sigmas * sigma.max(1e-9))
             .collect();
