@@ -28,7 +28,7 @@ use crate::session::{Polarity, Target};
 use crate::solve::homography::{apply, homography};
 
 /// Parameters of `circles`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Minimum blob area, pixels.
@@ -599,10 +599,115 @@ impl crate::stage::Stage for Circles {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "circles",
-    summary: "circle grid detection, marker labelling and gravity centroids",
-    inputs: &[crate::stage::port("image", "Gray")],
-    outputs: &[crate::stage::port("circles", "Circles")],
+    summary: "circle grid detection, marker labelling and gravity centroids, over a session's board images",
+    inputs: &[crate::stage::port("image", "Images")],
+    outputs: &[crate::stage::port("views", "Views")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> crate::Result<Vec<crate::flow::Value>> {
+    let params: Params = crate::stage::params(params)?;
+    let images = inputs.get("image", crate::flow::Value::as_images)?;
+    Ok(vec![crate::flow::Value::Views(std::sync::Arc::new(
+        detect_views(images, &ctx.session.meta.target, &params)?,
+    ))])
+}
+
+/// Detects the board in every image of the set, in parallel, each image decoded and dropped.
+/// A view whose grid cannot be identified is kept with its reason; fewer than
+/// [`crate::session::MIN_POSES`] identified views is an error naming every reason.
+pub fn detect_views(
+    images: &crate::flow::Images,
+    target: &Target,
+    params: &Params,
+) -> crate::Result<crate::flow::Views> {
+    use rayon::prelude::*;
+    type PerImage = (usize, std::result::Result<Vec<Circle>, String>, Vec<String>);
+    let detected: Vec<PerImage> = images
+        .paths
+        .items
+        .par_iter()
+        .map(|(index, path)| {
+            let img = crate::decode::decode(path, images.width, images.height, &images.params)?;
+            Ok((*index, detect(&img.image, target, params), img.warnings))
+        })
+        .collect::<crate::Result<_>>()?;
+    let mut out = crate::flow::Views {
+        views: Vec::new(),
+        poses: Vec::new(),
+        warnings: Vec::new(),
+    };
+    for (pose, circles, warnings) in detected {
+        for w in warnings {
+            if !out.warnings.contains(&w) {
+                out.warnings.push(w);
+            }
+        }
+        let mut r = crate::calibrate::PoseResult {
+            pose,
+            rejected: None,
+            pose_cam_world: None,
+            own_pose_cam_world: None,
+            reprojection_rms_px: None,
+            circles: 0,
+            stripe_points: 0,
+            stripe_problem: None,
+        };
+        match circles {
+            Ok(c) => {
+                r.circles = c.len();
+                out.views.push(view_obs(pose, &c, target));
+            }
+            Err(reason) => r.rejected = Some(reason),
+        }
+        out.poses.push(r);
+    }
+    if out.views.len() < crate::session::MIN_POSES {
+        let reasons: Vec<String> = out
+            .poses
+            .iter()
+            .filter_map(|p| p.rejected.as_ref().map(|r| format!("pose {}: {r}", p.pose)))
+            .collect();
+        return Err(crate::Error::Degenerate {
+            stage: "circles",
+            reason: format!(
+                "the board was identified in {} of {} views; a calibration needs at least {} ({})",
+                out.views.len(),
+                out.poses.len(),
+                crate::session::MIN_POSES,
+                reasons.join("; ")
+            ),
+        });
+    }
+    Ok(out)
+}
+
+/// A view's observations: each circle's board position (mm), centroid and radius.
+fn view_obs(pose: usize, circles: &[Circle], target: &Target) -> crate::extrinsics::ViewObs {
+    crate::extrinsics::ViewObs {
+        pose,
+        world_mm: circles
+            .iter()
+            .map(|c| {
+                Vector2::new(
+                    f64::from(c.col) * target.pitch_mm,
+                    f64::from(c.row) * target.pitch_mm,
+                )
+            })
+            .collect(),
+        pixel: circles.iter().map(|c| c.pixel).collect(),
+        radius_mm: circles
+            .iter()
+            .map(|c| target.circle_diameter_mm(c.row, c.col) / 2.0)
+            .collect(),
+    }
+}
 
 #[cfg(test)]
 mod tests {

@@ -55,8 +55,8 @@ pub fn transform(
 }
 
 /// Parameters of `cloud`.
-#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
 pub struct Params {}
 
 /// Stage `cloud`.
@@ -97,10 +97,77 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     inputs: &[
         crate::stage::port("centres", "StripeCentres"),
         crate::stage::port("calibration", "Calibration"),
+        crate::stage::port("robot", "RobotPoses"),
     ],
     outputs: &[crate::stage::port("points", "PointCloud")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
 
+fn node(
+    _ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    Ok(vec![Value::PointCloud(std::sync::Arc::new(points(
+        inputs.get("centres", Value::as_stripe_centres)?,
+        inputs.get("calibration", Value::as_calibration)?,
+        inputs.get("robot", Value::as_robot_poses)?,
+        &params,
+    )?))])
+}
+
+/// The scan's points: every frame's stripe centres through the calibration and the frame's
+/// robot pose; frames without a stripe are listed with the reason.
+pub fn points(
+    centres: &crate::flow::StripeCentres,
+    calibration: &crate::calibrate::Calibration,
+    robot: &crate::flow::RobotPoses,
+    params: &Params,
+) -> Result<crate::flow::PointCloud> {
+    let r = &calibration.refined;
+    let missing = |what: &str| crate::Error::Degenerate {
+        stage: "cloud",
+        reason: format!("the calibration has no {what}: the scan cannot be measured"),
+    };
+    let (normal, d_mm) = r.plane.ok_or_else(|| missing("laser plane"))?;
+    let hand_eye = r.hand_eye.ok_or_else(|| missing("hand–eye transform"))?;
+    let mut cloud = crate::flow::PointCloud {
+        frames: centres.by_index.len(),
+        frames_without_stripe: Vec::new(),
+        points: Vec::new(),
+    };
+    for (&frame, c) in &centres.by_index {
+        match c {
+            Ok(pixels) => {
+                let t = robot
+                    .0
+                    .get(&frame)
+                    .ok_or_else(|| crate::Error::Degenerate {
+                        stage: "cloud",
+                        reason: format!("scan frame {frame} has no robot pose"),
+                    })?;
+                cloud.points.push(<Cloud as crate::stage::Stage>::run(
+                    params,
+                    Input {
+                        frame,
+                        pixels,
+                        camera: &r.camera,
+                        normal: &normal,
+                        d_mm,
+                        hand_eye: &hand_eye,
+                        pose_base_flange: t,
+                    },
+                )?);
+            }
+            Err(e) => cloud.frames_without_stripe.push((frame, e.clone())),
+        }
+    }
+    Ok(cloud)
+}
 /// A scan point as observed: its stripe pixel and its frame's T_B←H.
 #[derive(Debug, Clone, Copy)]
 pub struct Observed {

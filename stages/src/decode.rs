@@ -63,8 +63,8 @@ pub struct Decoded {
 }
 
 /// Parameters of `decode`.
-#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Refuse JPEG instead of warning.
     #[serde(default)]
@@ -225,10 +225,31 @@ impl crate::stage::Stage for Decode {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "decode",
-    summary: "an image file (PNG, TIFF, BMP; JPEG with a warning) to grey levels, size checked",
-    inputs: &[crate::stage::port("path", "ImagePath")],
-    outputs: &[crate::stage::port("image", "Gray")],
+    summary: "image files (PNG, TIFF, BMP; JPEG with a warning) to grey levels, size checked; lazily, one image at a time for each consumer",
+    inputs: &[crate::stage::port("path", "ImagePaths")],
+    outputs: &[crate::stage::port("image", "Images")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+/// As a DAG node: the images of a role, to be decoded by their consumers.
+fn node(
+    ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    let params: Params = crate::stage::params(params)?;
+    let paths = inputs.get("path", crate::flow::Value::as_image_paths)?;
+    Ok(vec![crate::flow::Value::Images(std::sync::Arc::new(
+        crate::flow::Images {
+            paths: paths.clone(),
+            width: ctx.session.meta.width,
+            height: ctx.session.meta.height,
+            params,
+        },
+    ))])
+}
 
 #[cfg(test)]
 mod tests {

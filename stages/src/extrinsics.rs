@@ -125,8 +125,8 @@ pub fn estimate(camera: &Camera, view: &ViewObs) -> Result<Iso3> {
 }
 
 /// Parameters of `extrinsics`.
-#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
 pub struct Params {}
 
 /// Stage `extrinsics`.
@@ -155,14 +155,54 @@ impl crate::stage::Stage for Extrinsics {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "extrinsics",
-    summary: "each view's board pose from its homography (paper eq. 13–14), refined",
+    summary: "each view's board pose from its homography (paper eq. 13–14), refined, on the bias-corrected centres",
     inputs: &[
         crate::stage::port("camera", "Camera"),
         crate::stage::port("views", "Views"),
     ],
     outputs: &[crate::stage::port("poses", "Poses")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
 
+fn node(
+    _ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let camera = inputs.get("camera", Value::as_camera)?;
+    let views = inputs.get("views", Value::as_views)?;
+    Ok(vec![Value::Poses(std::sync::Arc::new(crate::flow::Poses(
+        own_poses(camera, &views.views, &params)?,
+    )))])
+}
+
+/// Each view's own A_i from the camera alone, on its perspective-bias-corrected centres.
+pub fn own_poses(
+    camera: &crate::intrinsics::Estimate,
+    views: &[ViewObs],
+    params: &Params,
+) -> Result<Vec<Iso3>> {
+    let corrected: Vec<ViewObs> = views
+        .iter()
+        .zip(&camera.corrected)
+        .map(|(v, c)| ViewObs {
+            pixel: c.clone(),
+            radius_mm: Vec::new(),
+            ..v.clone()
+        })
+        .collect();
+    <Extrinsics as crate::stage::Stage>::run(
+        params,
+        Input {
+            camera: &camera.camera,
+            views: &corrected,
+        },
+    )
+}
 /// Reprojection RMS (of the 2-D distance) of every view and over all views, pixels, for
 /// observations `obs` (one list per view, as the views' points).
 pub fn reprojection_rms(

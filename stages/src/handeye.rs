@@ -22,7 +22,7 @@ use crate::solve::homography::null_vector;
 use crate::{Error, Result};
 
 /// Parameters of `handeye`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Smallest largest relative rotation between poses, degrees.
@@ -358,4 +358,55 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
         crate::stage::port("poses", "Poses"),
     ],
     outputs: &[crate::stage::port("hand_eye", "HandEye")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let camera = inputs.get("camera", Value::as_camera)?;
+    let views = inputs.get("views", Value::as_views)?;
+    let robot = inputs.get("robot", Value::as_robot_poses)?;
+    let poses = inputs.get("poses", Value::as_poses)?;
+    Ok(vec![Value::HandEye(std::sync::Arc::new(solve(
+        &ctx.session.meta.target,
+        camera,
+        &views.views,
+        &robot.for_views(&views.views, "handeye")?,
+        &poses.0,
+        &params,
+    )?))])
+}
+
+/// The stage on a session's views: `robot` and `poses` per view.
+pub fn solve(
+    target: &crate::session::Target,
+    camera: &crate::intrinsics::Estimate,
+    views: &[crate::extrinsics::ViewObs],
+    robot: &[Iso3],
+    poses: &[Iso3],
+    params: &Params,
+) -> Result<Output> {
+    let board_centre_mm = nalgebra::Point3::new(
+        f64::from(target.cols - 1) * target.pitch_mm / 2.0,
+        f64::from(target.rows - 1) * target.pitch_mm / 2.0,
+        0.0,
+    );
+    <HandEye as crate::stage::Stage>::run(
+        params,
+        Input {
+            camera: &camera.camera,
+            camera_rms_px: camera.rms_px,
+            views,
+            robot,
+            poses,
+            board_centre_mm,
+        },
+    )
+}

@@ -23,7 +23,7 @@ use crate::solve::params::{
 use crate::{Error, Result};
 
 /// Parameters of `intrinsics`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Which distortion coefficients to estimate.
@@ -294,4 +294,19 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     summary: "Zhang's closed form, then Levenberg–Marquardt over the camera and the views' poses",
     inputs: &[crate::stage::port("views", "Views")],
     outputs: &[crate::stage::port("camera", "Camera")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    _ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    let params: Params = crate::stage::params(params)?;
+    let views = inputs.get("views", crate::flow::Value::as_views)?;
+    Ok(vec![crate::flow::Value::Camera(std::sync::Arc::new(
+        estimate(&views.views, &params)?,
+    ))])
+}

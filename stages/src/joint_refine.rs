@@ -31,7 +31,7 @@ use crate::solve::params::{
 use crate::{Error, Result};
 
 /// Parameters of `joint_refine`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     pub distortion: DistortionModel,
@@ -549,14 +549,159 @@ impl crate::stage::Stage for JointRefine {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "joint_refine",
-    summary: "one least-squares problem over camera, X, Z and laser plane, with covariance",
+    summary: "one least-squares problem over camera, X, Z and laser plane, with covariance; the session's calibration",
     inputs: &[
         crate::stage::port("views", "Views"),
-        crate::stage::port("stripes", "StripeCentres"),
-        crate::stage::port("robot", "RobotPoses"),
         crate::stage::port("camera", "Camera"),
-        crate::stage::port("hand_eye", "HandEye"),
-        crate::stage::port("plane", "LaserPlane"),
+        crate::stage::port("poses", "Poses"),
+        crate::stage::optional("stripes", "StripeCentres"),
+        crate::stage::optional("plane", "LaserPlane"),
+        crate::stage::optional("robot", "RobotPoses"),
+        crate::stage::optional("hand_eye", "HandEye"),
     ],
     outputs: &[crate::stage::port("calibration", "Calibration")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let separate = Separate {
+        views: inputs.get("views", Value::as_views)?,
+        camera: inputs.get("camera", Value::as_camera)?,
+        poses: inputs.get("poses", Value::as_poses)?,
+        stripes: inputs.opt("stripes", Value::as_stripe_centres),
+        plane: inputs.opt("plane", Value::as_laser_plane),
+        robot: inputs.opt("robot", Value::as_robot_poses),
+        hand_eye: inputs.opt("hand_eye", Value::as_hand_eye),
+    };
+    Ok(vec![Value::Calibration(std::sync::Arc::new(calibration(
+        &ctx.session.meta.session_id,
+        &separate,
+        &params,
+    )?))])
+}
+
+/// The separate stages' results a session's calibration starts from.
+pub struct Separate<'a> {
+    pub views: &'a crate::flow::Views,
+    pub camera: &'a crate::intrinsics::Estimate,
+    /// Each view's own A_i.
+    pub poses: &'a crate::flow::Poses,
+    pub stripes: Option<&'a crate::flow::StripeCentres>,
+    pub plane: Option<&'a crate::laser_plane::Fit>,
+    /// Used with `hand_eye` only: X and Z need a start.
+    pub robot: Option<&'a crate::flow::RobotPoses>,
+    pub hand_eye: Option<&'a crate::handeye::Output>,
+}
+
+/// The session's calibration: the joint refinement from the separate results — unless the
+/// robot is too inaccurate for the one-stage model, when the camera and the plane come from
+/// the images alone and X, Z from the pose-space fit of `handeye`.
+pub fn calibration(
+    session_id: &str,
+    s: &Separate<'_>,
+    params: &Params,
+) -> Result<crate::calibrate::Calibration> {
+    let views = &s.views.views;
+    let mut warnings = s.views.warnings.clone();
+    if let Some(st) = s.stripes {
+        for w in &st.warnings {
+            if !warnings.contains(w) {
+                warnings.push(w.clone());
+            }
+        }
+    }
+    // The plane's kept stripe centres are what the joint model sees.
+    let stripes: Vec<Vec<Vector2<f64>>> = match s.plane {
+        Some(f) => f.kept.clone(),
+        None => vec![Vec::new(); views.len()],
+    };
+    let (robot, hand_eye) = match (s.robot, s.hand_eye) {
+        (Some(r), Some(h)) => (Some(r.for_views(views, "joint_refine")?), Some(h)),
+        _ => (None, None),
+    };
+    let start = Start {
+        camera: s.camera.camera,
+        hand_eye: hand_eye.and_then(|h| h.refined.hand_eye),
+        robot_world: hand_eye.and_then(|h| h.refined.robot_world),
+        poses: s.poses.0.clone(),
+        plane: s.plane.map(|f| (f.normal, f.d_mm)),
+    };
+    let robot_inaccurate = hand_eye.is_some_and(|h| h.robot_inaccurate);
+    let refined = match hand_eye {
+        Some(h) if h.robot_inaccurate => {
+            warnings.push(format!(
+                "handeye: the robot's poses disagree with the images ({:.3} px RMS through the robot against {:.3} px for the camera alone); the camera and laser plane come from the images alone, X and Z are fitted in pose space, and the one-stage joint refinement is not used",
+                h.chain_rms_px, s.camera.rms_px
+            ));
+            // The joint model without the robot (a free pose per view), then X and Z from
+            // the pose-space fit.
+            let mut r = refine(
+                Observations {
+                    views,
+                    stripes: &stripes,
+                    robot: None,
+                },
+                &start,
+                params,
+                false,
+                "joint_refine",
+            )?;
+            r.hand_eye = h.refined.hand_eye;
+            r.robot_world = h.refined.robot_world;
+            r.hand_eye_sd = h.refined.hand_eye_sd;
+            r.robot_world_sd = h.refined.robot_world_sd;
+            r.hand_eye_cov = h.refined.hand_eye_cov.clone();
+            r.x_index = None;
+            r
+        }
+        _ => refine(
+            Observations {
+                views,
+                stripes: &stripes,
+                robot: robot.as_deref(),
+            },
+            &start,
+            params,
+            false,
+            "joint_refine",
+        )?,
+    };
+    let mut poses = s.views.poses.clone();
+    for (k, p) in poses
+        .iter_mut()
+        .filter(|p| p.rejected.is_none())
+        .enumerate()
+    {
+        p.own_pose_cam_world = s.poses.0.get(k).copied();
+        p.pose_cam_world = refined.poses.get(k).copied();
+        p.reprojection_rms_px = refined.view_rms_px.get(k).copied();
+        match s.stripes.and_then(|st| st.by_index.get(&p.pose)) {
+            Some(Ok(c)) => p.stripe_points = c.len(),
+            Some(Err(e)) => p.stripe_problem = Some(e.clone()),
+            None => {}
+        }
+    }
+    Ok(crate::calibrate::Calibration {
+        session_id: session_id.to_string(),
+        camera_alone: s.camera.clone(),
+        linear: hand_eye.map(|h| h.linear),
+        hand_eye_stage: hand_eye.map(|h| h.refined.clone()),
+        robot_inaccurate,
+        plane_alone: s.plane.cloned(),
+        refined,
+        scan: None,
+        poses,
+        warnings,
+        views: views.clone(),
+        stripes,
+        robot,
+    })
+}

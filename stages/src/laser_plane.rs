@@ -15,7 +15,7 @@ use crate::solve::robust_sigma;
 use crate::{Error, Result};
 
 /// Parameters of `laser_plane`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Points further than this many robust sigmas from the line or plane are dropped.
@@ -228,8 +228,31 @@ pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     summary: "stripe points on each pose's board plane, robust lines, total-least-squares plane",
     inputs: &[
         crate::stage::port("camera", "Camera"),
+        crate::stage::port("views", "Views"),
         crate::stage::port("poses", "Poses"),
         crate::stage::port("stripes", "StripeCentres"),
     ],
     outputs: &[crate::stage::port("plane", "LaserPlane")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    _ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let camera = inputs.get("camera", Value::as_camera)?;
+    let views = inputs.get("views", Value::as_views)?;
+    let poses = inputs.get("poses", Value::as_poses)?;
+    let stripes = inputs.get("stripes", Value::as_stripe_centres)?;
+    Ok(vec![Value::LaserPlane(std::sync::Arc::new(fit(
+        &camera.camera,
+        &poses.0,
+        &stripes.for_views(&views.views),
+        &params,
+    )?))])
+}

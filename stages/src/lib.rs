@@ -40,6 +40,7 @@ pub mod cloud;
 pub mod decode;
 pub mod error;
 pub mod extrinsics;
+pub mod flow;
 pub mod geometry;
 pub mod handeye;
 pub mod intrinsics;

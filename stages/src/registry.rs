@@ -53,4 +53,55 @@ mod tests {
         }
         assert!(find("no_such_stage").is_none());
     }
+
+    #[test]
+    fn every_port_has_a_known_type_and_a_unique_name() {
+        for k in KINDS {
+            for ports in [k.inputs, k.outputs] {
+                for (i, p) in ports.iter().enumerate() {
+                    assert!(
+                        crate::flow::TYPES.contains(&p.ty),
+                        "{}.{}: unknown type {}",
+                        k.kind,
+                        p.name,
+                        p.ty
+                    );
+                    assert!(
+                        ports[..i].iter().all(|q| q.name != p.name),
+                        "{}.{} twice",
+                        k.kind,
+                        p.name
+                    );
+                }
+            }
+            assert!(
+                k.outputs.iter().all(|p| !p.optional),
+                "{}: outputs are never optional",
+                k.kind
+            );
+            // Every kind accepts an empty params block.
+            (k.check)(&serde_json::Value::Null).expect("defaults");
+            (k.check)(&serde_json::json!({})).expect("empty params");
+        }
+        for p in crate::flow::SOURCE {
+            assert!(crate::flow::TYPES.contains(&p.ty), "session.{}", p.name);
+        }
+    }
+
+    #[test]
+    fn bad_params_name_the_field() {
+        let circles = find("circles").expect("registered");
+        let e = (circles.check)(&serde_json::json!({"threshold": "high"})).expect_err("string");
+        assert_eq!(
+            e.path,
+            vec![crate::stage::PathStep::Key("threshold".into())]
+        );
+        assert!(e.message.contains("invalid type"), "{}", e.message);
+        let e = (circles.check)(&serde_json::json!({"thresh": 0.2})).expect_err("unknown");
+        assert!(
+            e.message.contains("unknown field `thresh`"),
+            "{}",
+            e.message
+        );
+    }
 }

@@ -22,7 +22,7 @@ use crate::solve::lm::{self, Residuals};
 use crate::{Error, Result};
 
 /// Parameters of `sphere_fit`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// Inlier tolerance of the start, mm.
@@ -382,7 +382,101 @@ impl crate::stage::Stage for SphereFit {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "sphere_fit",
-    summary: "sphere by RANSAC and geometric least squares; PS, PF, RMS with uncertainty",
-    inputs: &[crate::stage::port("points", "PointCloud")],
+    summary: "sphere by RANSAC and geometric least squares; PS, PF, RMS with uncertainty (the calibration's own included when given)",
+    inputs: &[
+        crate::stage::port("points", "PointCloud"),
+        crate::stage::optional("calibration", "Calibration"),
+    ],
     outputs: &[crate::stage::port("sphere", "Sphere")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let certified_mm = ctx.session.meta.reference.as_ref().map(|r| r.diameter_mm);
+    Ok(vec![Value::Sphere(std::sync::Arc::new(scan(
+        inputs.get("points", Value::as_point_cloud)?,
+        inputs.opt("calibration", Value::as_calibration),
+        certified_mm,
+        &params,
+    )?))])
+}
+
+/// The sphere of a scan's point cloud; with the calibration, its uncertainty includes the
+/// calibration's own.
+pub fn scan(
+    cloud: &crate::flow::PointCloud,
+    calibration: Option<&crate::calibrate::Calibration>,
+    certified_mm: Option<f64>,
+    params: &Params,
+) -> Result<crate::calibrate::Scan> {
+    let all: Vec<Point3<f64>> = cloud
+        .points
+        .iter()
+        .flat_map(|p| p.base_mm.iter().copied())
+        .collect();
+    let seen: Vec<Seen> = cloud
+        .points
+        .iter()
+        .flat_map(|f| {
+            std::iter::repeat_n(
+                Seen {
+                    camera_mm: f.camera_base_mm,
+                    sheet_normal: f.sheet_normal_base,
+                },
+                f.base_mm.len(),
+            )
+        })
+        .collect();
+    let sphere = fit(&all, Some(&seen), certified_mm, params)?;
+    let scan = crate::calibrate::Scan {
+        frames: cloud.frames,
+        frames_without_stripe: cloud.frames_without_stripe.clone(),
+        points: cloud.points.clone(),
+        sphere,
+    };
+    Ok(match calibration {
+        Some(c) => with_calibration_uncertainty(scan, &c.refined),
+        None => scan,
+    })
+}
+
+/// Adds the calibration's own uncertainty (camera, X, plane, with their correlations) to the
+/// sphere's, which the fit alone would understate: `Cov = G·Σθ·Gᵀ + Cov_fit`.
+fn with_calibration_uncertainty(
+    mut scan: crate::calibrate::Scan,
+    refined: &crate::joint_refine::Refined,
+) -> crate::calibrate::Scan {
+    use crate::cloud;
+    let (Some(x), Some((n, d)), Some(xi), Some(pi), Some((e1, e2))) = (
+        refined.hand_eye,
+        refined.plane,
+        refined.x_index,
+        refined.plane_index,
+        refined.plane_basis,
+    ) else {
+        return scan;
+    };
+    let kept = scan.kept_observations(&x);
+    let np = crate::solve::params::NormalParam { n0: n, e1, e2 };
+    let theta = cloud::theta(&refined.camera, d);
+    let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th);
+    let Some((g, _)) = sensitivity(&at, &theta, &cloud::THETA_STEPS, &scan.sphere.center_mm) else {
+        return scan;
+    };
+    let sigma = cloud::theta_covariance(&refined.full_cov, xi, pi);
+    let cal = &g * sigma * g.transpose();
+    let s = &mut scan.sphere;
+    for k in 0..3 {
+        s.center_sd_mm[k] = (s.center_sd_mm[k].powi(2) + cal[(k, k)].max(0.0)).sqrt();
+    }
+    s.diameter_sd_mm = (s.diameter_sd_mm.powi(2) + 4.0 * cal[(3, 3)].max(0.0)).sqrt();
+    scan
+}

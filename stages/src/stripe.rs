@@ -23,7 +23,7 @@ use nalgebra::{Vector2, Vector3};
 use crate::decode::Gray;
 
 /// Parameters of `stripe`.
-#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct Params {
     /// A profile is measured when its peak exceeds this fraction of the stripe's typical peak.
@@ -541,13 +541,85 @@ impl crate::stage::Stage for Stripe {
 
 pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
     kind: "stripe",
-    summary: "sub-pixel laser stripe centres across the stripe",
+    summary: "sub-pixel laser stripe centres across the stripe, per image: on the board (with its board image for the background) or on the scan (direction and obliquity from the calibration)",
     inputs: &[
-        crate::stage::port("stripe", "Gray"),
-        crate::stage::port("board", "Gray"),
+        crate::stage::port("stripe", "Images"),
+        crate::stage::optional("board", "Images"),
+        crate::stage::optional("calibration", "Calibration"),
     ],
     outputs: &[crate::stage::port("centres", "StripeCentres")],
+    check: crate::stage::check::<Params>,
+    schema: crate::stage::schema::<Params>,
+    run: node,
 };
+
+fn node(
+    _ctx: &crate::flow::Ctx<'_>,
+    params: &serde_json::Value,
+    inputs: &crate::flow::Inputs<'_>,
+) -> crate::Result<Vec<crate::flow::Value>> {
+    use crate::flow::Value;
+    let params: Params = crate::stage::params(params)?;
+    let stripe = inputs.get("stripe", Value::as_images)?;
+    let board = inputs.opt("board", Value::as_images);
+    let calibration = inputs.opt("calibration", Value::as_calibration);
+    Ok(vec![Value::StripeCentres(std::sync::Arc::new(
+        measure_images(stripe, board, calibration, &params)?,
+    ))])
+}
+
+/// The stripe centres of every image of `stripe`, in parallel, each image decoded and dropped.
+/// With `board`, each stripe image is measured against the board image of its pose; without,
+/// as a scan frame, profiles along rows or columns as the calibration's laser plane dictates
+/// (along rows without one).
+pub fn measure_images(
+    stripe: &crate::flow::Images,
+    board: Option<&crate::flow::Images>,
+    calibration: Option<&crate::calibrate::Calibration>,
+    params: &Params,
+) -> crate::Result<crate::flow::StripeCentres> {
+    use rayon::prelude::*;
+    let along_rows = calibration
+        .and_then(|c| {
+            let k = &c.refined.camera.intrinsics;
+            c.refined.plane.map(|(n, _)| scan_direction(&n, k.fu, k.fv))
+        })
+        .unwrap_or(true);
+    type PerImage = (
+        usize,
+        std::result::Result<Vec<Vector2<f64>>, String>,
+        Vec<String>,
+    );
+    let per_image: Vec<PerImage> = stripe
+        .paths
+        .items
+        .par_iter()
+        .map(|(index, path)| -> crate::Result<PerImage> {
+            let img = crate::decode::decode(path, stripe.width, stripe.height, &stripe.params)?;
+            let mut warnings = img.warnings;
+            let centres = match board.map(|b| b.decode(*index)) {
+                Some(Some(b)) => {
+                    let b = b?;
+                    warnings.extend(b.warnings);
+                    extract_on_board(&img.image, &b.image, params)
+                }
+                Some(None) => Err(format!("pose {index} has no board image")),
+                None => extract_scan(&img.image, along_rows, params),
+            };
+            Ok((*index, centres.map(|c| c.pixels), warnings))
+        })
+        .collect::<crate::Result<_>>()?;
+    let mut out = crate::flow::StripeCentres::default();
+    for (index, centres, warnings) in per_image {
+        for w in warnings {
+            if !out.warnings.contains(&w) {
+                out.warnings.push(w);
+            }
+        }
+        out.by_index.insert(index, centres);
+    }
+    Ok(out)
+}
 
 #[cfg(test)]
 mod tests {

@@ -18,7 +18,7 @@ pub const CAMERA_LEN: usize = 8;
 pub const POSE_LEN: usize = 6;
 
 /// The distortion models `intrinsics` and `joint_refine` can estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum DistortionModel {
     /// Pinhole, no distortion.

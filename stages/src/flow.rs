@@ -1,0 +1,289 @@
+//! What flows between the nodes of a pipeline DAG, for one session.
+//!
+//! A pipeline runs its DAG once per session. Every port carries a session-level value: all the
+//! board views of the session, all its stripe centres, one camera. Image-level kinds (`decode`,
+//! `circles`, `stripe`) are mapped over their images: `decode` yields [`Images`], a lazy set
+//! that consumers decode one image at a time, in parallel, and drop after use, so a node never
+//! holds a session's pixels.
+//!
+//! The implicit source node `session` offers the session's own data ([`SOURCE`]). A port the
+//! session lacks (no stripe images, no robot, no scan) is absent; a node whose required input
+//! is absent does not run, and its outputs are absent in turn: a bench session run through the
+//! nightly graph calibrates without hand–eye, scan or sphere.
+//!
+//! Each value is shared (`Arc`): a node's output is read by its consumers without copies.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use nalgebra::Vector2;
+
+use crate::calibrate::{Calibration, PoseResult, Scan};
+use crate::cloud::FramePoints;
+use crate::decode::{self, Decoded};
+use crate::extrinsics::ViewObs;
+use crate::geometry::Iso3;
+use crate::intrinsics::Estimate;
+use crate::session::Session;
+use crate::stage::Port;
+use crate::{Error, Result};
+
+/// What every node of one session's run may read besides its inputs: the session itself
+/// (target, image size, reference).
+pub struct Ctx<'a> {
+    pub session: &'a Session,
+}
+
+/// Image files of one role, by pose or scan-frame index.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ImagePaths {
+    /// `board`, `stripe` or `scan`.
+    pub role: &'static str,
+    pub items: Vec<(usize, PathBuf)>,
+}
+
+/// Images to decode on demand, one at a time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Images {
+    pub paths: ImagePaths,
+    pub width: u32,
+    pub height: u32,
+    pub params: decode::Params,
+}
+
+impl Images {
+    /// Decodes the image of this pose or frame index, if the set has one.
+    pub fn decode(&self, index: usize) -> Option<Result<Decoded>> {
+        self.paths
+            .items
+            .iter()
+            .find(|(i, _)| *i == index)
+            .map(|(_, path)| decode::decode(path, self.width, self.height, &self.params))
+    }
+}
+
+/// The board views of a session: what `circles` identified, per pose.
+#[derive(Debug, Clone)]
+pub struct Views {
+    /// The identified views (raw centroids with the circles' radii).
+    pub views: Vec<ViewObs>,
+    /// One entry per board image, used or not, with the reason when not.
+    pub poses: Vec<PoseResult>,
+    /// Decoder warnings (JPEG, …), once each.
+    pub warnings: Vec<String>,
+}
+
+/// Stripe centres per pose or scan-frame index, or why none were measured.
+#[derive(Debug, Clone, Default)]
+pub struct StripeCentres {
+    pub by_index: BTreeMap<usize, std::result::Result<Vec<Vector2<f64>>, String>>,
+    pub warnings: Vec<String>,
+}
+
+impl StripeCentres {
+    /// The centres of each view in `views` (empty where it has none), in their order.
+    pub fn for_views(&self, views: &[ViewObs]) -> Vec<Vec<Vector2<f64>>> {
+        views
+            .iter()
+            .map(|v| match self.by_index.get(&v.pose) {
+                Some(Ok(c)) => c.clone(),
+                _ => Vec::new(),
+            })
+            .collect()
+    }
+}
+
+/// Each identified view's own A_i = T_C←W (from the camera alone), in the order of
+/// [`Views::views`].
+#[derive(Debug, Clone)]
+pub struct Poses(pub Vec<Iso3>);
+
+/// The robot's T_B←H by pose or scan-frame index.
+#[derive(Debug, Clone)]
+pub struct RobotPoses(pub BTreeMap<usize, Iso3>);
+
+impl RobotPoses {
+    /// T_B←H of each view, or the error naming the first pose without one.
+    pub fn for_views(&self, views: &[ViewObs], stage: &'static str) -> Result<Vec<Iso3>> {
+        views
+            .iter()
+            .map(|v| {
+                self.0
+                    .get(&v.pose)
+                    .copied()
+                    .ok_or_else(|| Error::Degenerate {
+                        stage,
+                        reason: format!("pose {} has no robot pose", v.pose),
+                    })
+            })
+            .collect()
+    }
+}
+
+/// The scan's points in the base frame, frame by frame.
+#[derive(Debug, Clone)]
+pub struct PointCloud {
+    pub frames: usize,
+    pub frames_without_stripe: Vec<(usize, String)>,
+    pub points: Vec<FramePoints>,
+}
+
+macro_rules! values {
+    ($($variant:ident($ty:ty), $as:ident;)*) => {
+        /// A value on a port. The port type names are the variant names.
+        #[derive(Debug, Clone)]
+        pub enum Value {
+            $($variant(Arc<$ty>),)*
+        }
+
+        /// The port types, by name.
+        pub const TYPES: &[&str] = &[$(stringify!($variant)),*];
+
+        impl Value {
+            /// The port type of this value.
+            pub fn type_name(&self) -> &'static str {
+                match self {
+                    $(Value::$variant(_) => stringify!($variant),)*
+                }
+            }
+            $(
+                pub fn $as(&self) -> Option<&$ty> {
+                    match self {
+                        Value::$variant(v) => Some(v),
+                        #[allow(unreachable_patterns)]
+                        _ => None,
+                    }
+                }
+            )*
+        }
+    };
+}
+
+values! {
+    ImagePaths(ImagePaths), as_image_paths;
+    Images(Images), as_images;
+    Views(Views), as_views;
+    StripeCentres(StripeCentres), as_stripe_centres;
+    Camera(Estimate), as_camera;
+    Poses(Poses), as_poses;
+    RobotPoses(RobotPoses), as_robot_poses;
+    HandEye(crate::handeye::Output), as_hand_eye;
+    LaserPlane(crate::laser_plane::Fit), as_laser_plane;
+    Calibration(Calibration), as_calibration;
+    PointCloud(PointCloud), as_point_cloud;
+    Sphere(Scan), as_sphere;
+}
+
+/// The ports of the implicit source node `session`.
+pub const SOURCE: &[Port] = &[
+    crate::stage::port("board_images", "ImagePaths"),
+    crate::stage::port("stripe_images", "ImagePaths"),
+    crate::stage::port("scan_images", "ImagePaths"),
+    crate::stage::port("robot", "RobotPoses"),
+    crate::stage::port("scan_robot", "RobotPoses"),
+];
+
+/// The session's own data, as the source node offers it.
+#[derive(Debug, Clone)]
+pub struct Source {
+    pub board_images: ImagePaths,
+    pub stripe_images: Option<ImagePaths>,
+    pub scan_images: Option<ImagePaths>,
+    pub robot: Option<RobotPoses>,
+    pub scan_robot: Option<RobotPoses>,
+}
+
+impl Source {
+    pub fn of(session: &Session) -> Self {
+        let board_images = ImagePaths {
+            role: "board",
+            items: session
+                .poses
+                .iter()
+                .map(|p| (p.index, p.board_image.clone()))
+                .collect(),
+        };
+        let stripe_items: Vec<(usize, PathBuf)> = session
+            .poses
+            .iter()
+            .filter_map(|p| p.stripe_image.clone().map(|s| (p.index, s)))
+            .collect();
+        let robot: BTreeMap<usize, Iso3> = session
+            .poses
+            .iter()
+            .filter_map(|p| {
+                p.robot
+                    .as_ref()
+                    .and_then(|r| session.pose_base_flange(r))
+                    .map(|t| (p.index, t))
+            })
+            .collect();
+        let scan = session.scan.as_ref().filter(|f| !f.is_empty());
+        Self {
+            board_images,
+            stripe_images: (!stripe_items.is_empty()).then_some(ImagePaths {
+                role: "stripe",
+                items: stripe_items,
+            }),
+            scan_images: scan.map(|frames| ImagePaths {
+                role: "scan",
+                items: frames.iter().map(|f| (f.index, f.image.clone())).collect(),
+            }),
+            robot: (session.meta.robot.is_some() && !robot.is_empty()).then_some(RobotPoses(robot)),
+            scan_robot: scan.map(|frames| {
+                RobotPoses(
+                    frames
+                        .iter()
+                        .filter_map(|f| session.pose_base_flange(&f.robot).map(|t| (f.index, t)))
+                        .collect(),
+                )
+            }),
+        }
+    }
+
+    /// The values in the order of [`SOURCE`]; `None` where the session lacks one.
+    pub fn values(self) -> Vec<Option<Value>> {
+        vec![
+            Some(Value::ImagePaths(Arc::new(self.board_images))),
+            self.stripe_images.map(|p| Value::ImagePaths(Arc::new(p))),
+            self.scan_images.map(|p| Value::ImagePaths(Arc::new(p))),
+            self.robot.map(|r| Value::RobotPoses(Arc::new(r))),
+            self.scan_robot.map(|r| Value::RobotPoses(Arc::new(r))),
+        ]
+    }
+}
+
+/// A node's inputs, in the order its kind declares them; `None` for an optional input not
+/// connected or absent.
+pub struct Inputs<'v> {
+    pub kind: &'static str,
+    pub ports: &'static [Port],
+    pub values: Vec<Option<&'v Value>>,
+}
+
+impl<'v> Inputs<'v> {
+    fn slot(&self, name: &str) -> Option<&'v Value> {
+        self.ports
+            .iter()
+            .position(|p| p.name == name)
+            .and_then(|i| self.values.get(i).copied().flatten())
+    }
+
+    /// An optional input.
+    pub fn opt<T>(&self, name: &str, cast: fn(&'v Value) -> Option<&'v T>) -> Option<&'v T> {
+        self.slot(name).and_then(cast)
+    }
+
+    /// A required input: the runner runs a node only when these are present.
+    pub fn get<T>(&self, name: &str, cast: fn(&'v Value) -> Option<&'v T>) -> Result<&'v T> {
+        self.opt(name, cast).ok_or_else(|| Error::Degenerate {
+            stage: self.kind,
+            reason: format!("input `{name}` is missing or of the wrong type"),
+        })
+    }
+}
+
+/// How a kind runs as a DAG node: its params (as the config's JSON-like value), its inputs,
+/// and its outputs in the order of its declared output ports.
+pub type NodeFn = fn(&Ctx<'_>, &serde_json::Value, &Inputs<'_>) -> Result<Vec<Value>>;
