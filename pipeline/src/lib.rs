@@ -1,7 +1,19 @@
-//! The `robocal` command line: subcommands over the library crates. `main.rs` only parses
-//! arguments and maps errors to exit codes; everything else is here so that tests drive the
-//! same code in-process.
+//! The `robocal` command line and the nightly pipeline: subcommands over the library crates.
+//! `main.rs` only parses arguments and maps errors to exit codes; everything else is here so
+//! that tests drive the same code in-process.
+//!
+//! - `config`: the YAML configuration (`robocal-pipeline/1`), loaded with every problem at once;
+//! - `dag`: the stage graph resolved against the stage registry, checked, explained;
+//! - `run`: the runner — archive discovery, sharding, incremental state, the lock, sessions in
+//!   parallel through the graph;
+//! - `tables`: the Parquet tables, hive-partitioned, written atomically;
+//! - `report`, `evaluate`: the JSON document of one calibration, and scoring against truth.
 
 pub mod cli;
+pub mod config;
+pub mod dag;
+pub mod error;
 pub mod evaluate;
 pub mod report;
+pub mod run;
+pub mod tables;

@@ -109,6 +109,15 @@ pub enum Error {
 }
 
 impl Error {
+    /// The file to blame, where one is.
+    pub fn file(&self) -> Option<&Path> {
+        match self {
+            Self::Invalid(d) => d.0.first().map(|d| d.file.as_path()),
+            Self::Io { path, .. } | Self::Decode { path, .. } => Some(path),
+            _ => None,
+        }
+    }
+
     /// An I/O error with the path it concerns.
     pub fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io {

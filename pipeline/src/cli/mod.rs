@@ -4,7 +4,11 @@ mod calibrate;
 mod check;
 mod demo;
 mod evaluate;
+mod explain;
+mod run;
+pub mod schema;
 mod simulate;
+mod validate;
 
 use std::process::ExitCode;
 
@@ -33,6 +37,14 @@ pub enum Command {
     Evaluate(evaluate::Args),
     /// Check session directories against robocal-session/1 and report every problem.
     Check(check::Args),
+    /// Run a pipeline configuration over its archive and write the tables.
+    Run(run::Args),
+    /// Check a pipeline configuration: every error at once, file:line:column (exit 78 if invalid).
+    Validate(validate::Args),
+    /// Print a configuration's resolved stage graph (text, or Graphviz with --dot).
+    Explain(explain::Args),
+    /// Print the JSON Schema of pipeline configurations (for editor completion).
+    Schema(schema::Args),
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -42,5 +54,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Calibrate(a) => calibrate::run(a),
         Command::Evaluate(a) => evaluate::run(a),
         Command::Demo(a) => demo::run(a),
+        Command::Run(a) => run::run(a),
+        Command::Validate(a) => validate::run(a),
+        Command::Explain(a) => explain::run(a),
+        Command::Schema(a) => schema::run(a),
     }
 }

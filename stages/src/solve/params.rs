@@ -19,7 +19,7 @@ pub const POSE_LEN: usize = 6;
 
 /// The distortion models `intrinsics` and `joint_refine` can estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, schemars::JsonSchema)]
-#[serde(rename_all = "snake_case")]
+#[serde(rename_all = "lowercase")]
 pub enum DistortionModel {
     /// Pinhole, no distortion.
     None,

@@ -1,0 +1,577 @@
+//! The runner: every session of the archive through the stage graph, sessions in parallel,
+//! each session's tables written as soon as it is done.
+//!
+//! Per session: hash its files; skip it when its files, the graph's params and robocal's
+//! version are unchanged since its last success; read it (the strict reader); run the nodes in
+//! order, each with its inputs (a node whose required input is absent does not run); turn the
+//! outputs the config names into table rows; write them, then the session's state. A failing
+//! stage becomes a `failures` row and the session's other outputs still stand; nothing one
+//! session does reaches another. The archive is only ever read.
+
+pub mod discover;
+pub mod lock;
+pub mod state;
+
+use std::collections::BTreeMap;
+use std::io::IsTerminal;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Instant, SystemTime};
+
+use rayon::prelude::*;
+use robocal_stages::flow::{Ctx, Inputs, Source as SessionSource, Value};
+use robocal_stages::session::{Session, Timestamp};
+
+use crate::config::Loaded;
+use crate::dag::{Plan, Source};
+use crate::error::{Error, Result};
+use crate::tables::{self, Failure, Provenance};
+use discover::{Found, Shard};
+use state::SessionState;
+
+/// What a run may change from its config.
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    pub archive: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    /// Reprocess every selected session.
+    pub force: bool,
+    /// Only sessions whose id or archive path matches this glob.
+    pub sessions: Option<String>,
+    /// List what would run, write nothing.
+    pub dry_run: bool,
+    pub shard: Option<Shard>,
+    /// Wait for another run's lock instead of refusing.
+    pub wait: bool,
+    /// Draw a progress bar (on a terminal).
+    pub progress: bool,
+}
+
+/// What became of one session.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Outcome {
+    Processed,
+    Skipped,
+    /// Some stage failed; the number of failures rows.
+    Failed(usize),
+}
+
+/// The end of a run.
+#[derive(Debug, Clone)]
+pub struct Summary {
+    pub run_id: String,
+    pub archive: PathBuf,
+    pub out: PathBuf,
+    pub seen: usize,
+    pub selected: usize,
+    pub processed: usize,
+    pub skipped: usize,
+    pub failed: usize,
+    /// Per node: total seconds over the sessions processed.
+    pub stage_seconds: BTreeMap<String, f64>,
+    /// Sessions and their outcome, in archive order.
+    pub sessions: Vec<(String, Outcome)>,
+    pub seconds: f64,
+}
+
+/// BLAKE3 of the graph and the tables (what a session's results depend on; the archive and
+/// output paths do not count).
+pub fn config_hash(loaded: &Loaded) -> String {
+    let c = &loaded.config;
+    let graph = serde_json::json!({
+        "stages": c.stages.iter().map(|n| serde_json::json!({
+            "id": n.id, "kind": n.kind, "inputs": n.inputs, "params": n.params,
+        })).collect::<Vec<_>>(),
+        "tables": {
+            "calibrations": c.tables.calibrations,
+            "poses": c.tables.poses,
+            "spheres": c.tables.spheres,
+        },
+    });
+    blake3::hash(graph.to_string().as_bytes()).to_hex()[..16].to_string()
+}
+
+fn resolve(base: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        base.join(p)
+    }
+}
+
+struct RunCtx<'a> {
+    plan: &'a Plan,
+    out: PathBuf,
+    config_hash: String,
+    skip_unchanged: bool,
+    force: bool,
+    run_date: String,
+}
+
+/// One session's result, before it is counted.
+struct Done {
+    outcome: Outcome,
+    stage_seconds: Vec<(String, f64)>,
+}
+
+/// Runs the graph over the archive. `Err` only when the run itself cannot proceed (archive
+/// unreadable, output locked or unwritable); a session's failure is an outcome.
+pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
+    let started = Instant::now();
+    let started_at = SystemTime::now();
+    let base = loaded.base_dir();
+    let archive = opts
+        .archive
+        .clone()
+        .unwrap_or_else(|| resolve(&base, &loaded.config.archive));
+    let out = opts
+        .out
+        .clone()
+        .unwrap_or_else(|| resolve(&base, &loaded.config.out));
+    let found = discover::sessions(&archive)?;
+    if let (Ok(a), Ok(o)) = (
+        std::fs::canonicalize(&archive),
+        std::fs::canonicalize(out.parent().unwrap_or(Path::new("."))),
+    ) && o.join(out.file_name().unwrap_or_default()).starts_with(&a)
+    {
+        return Err(Error::Invalid(format!(
+            "{}: the output lies inside the archive {}, which robocal never writes",
+            out.display(),
+            archive.display()
+        )));
+    }
+    let selected: Vec<(Found, String)> = found
+        .iter()
+        .map(|f| (f.clone(), session_id_of(f)))
+        .filter(|(f, id)| {
+            opts.sessions
+                .as_deref()
+                .is_none_or(|g| discover::glob_match(g, id) || discover::glob_match(g, &f.rel))
+        })
+        .filter(|(_, id)| opts.shard.is_none_or(|s| s.takes(id)))
+        .collect();
+    let ctx = RunCtx {
+        plan,
+        out: out.clone(),
+        config_hash: config_hash(loaded),
+        skip_unchanged: loaded.config.incremental.skip_unchanged,
+        force: opts.force,
+        run_date: Timestamp::from_unix(unix_seconds(started_at)).utc_date(),
+    };
+    let mut summary = Summary {
+        run_id: run_id(started_at, opts.shard),
+        archive: archive.clone(),
+        out: out.clone(),
+        seen: found.len(),
+        selected: selected.len(),
+        processed: 0,
+        skipped: 0,
+        failed: 0,
+        stage_seconds: BTreeMap::new(),
+        sessions: Vec::new(),
+        seconds: 0.0,
+    };
+    if opts.dry_run {
+        for (f, id) in &selected {
+            let prev = state::read(&state::path(&out, &f.rel));
+            let unchanged = state::hash_session(&f.dir, prev.as_ref())
+                .ok()
+                .is_some_and(|(_, h)| is_unchanged(&ctx, prev.as_ref(), &h));
+            let outcome = if unchanged {
+                Outcome::Skipped
+            } else {
+                Outcome::Processed
+            };
+            summary.sessions.push((id.clone(), outcome));
+        }
+        summary.seconds = started.elapsed().as_secs_f64();
+        return Ok(summary);
+    }
+    let _lock = lock::acquire(&out, opts.shard, opts.wait)?;
+    let threads = loaded.config.parallelism.threads;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| Error::Invalid(format!("cannot start {threads} threads: {e}")))?;
+    let bar = (opts.progress && std::io::stderr().is_terminal()).then(|| {
+        let b = indicatif::ProgressBar::new(selected.len() as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{elapsed_precise} [{bar:40}] {pos}/{len} sessions {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    });
+    let tally = Mutex::new(());
+    let results: Vec<Done> = pool.install(|| {
+        selected
+            .par_iter()
+            .map(|(f, id)| {
+                let t0 = Instant::now();
+                let done = process(&ctx, f, id);
+                let _g = tally.lock();
+                match &bar {
+                    Some(b) => {
+                        b.set_message(id.clone());
+                        b.inc(1);
+                    }
+                    None => tracing::info!(
+                        session = %id,
+                        outcome = ?done.outcome,
+                        seconds = format!("{:.2}", t0.elapsed().as_secs_f64()),
+                        "session"
+                    ),
+                }
+                done
+            })
+            .collect()
+    });
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    for ((_, id), d) in selected.iter().zip(results) {
+        match d.outcome {
+            Outcome::Processed => summary.processed += 1,
+            Outcome::Skipped => summary.skipped += 1,
+            Outcome::Failed(_) => {
+                summary.processed += 1;
+                summary.failed += 1;
+            }
+        }
+        for (stage, s) in d.stage_seconds {
+            *summary.stage_seconds.entry(stage).or_default() += s;
+        }
+        summary.sessions.push((id.clone(), d.outcome));
+    }
+    summary.seconds = started.elapsed().as_secs_f64();
+    write_run(loaded, &summary, &ctx, started_at, opts.shard)?;
+    Ok(summary)
+}
+
+fn unix_seconds(t: SystemTime) -> i64 {
+    t.duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_secs()).unwrap_or(i64::MAX))
+}
+
+fn unix_micros(t: SystemTime) -> i64 {
+    t.duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_micros()).unwrap_or(i64::MAX))
+}
+
+fn run_id(started: SystemTime, shard: Option<Shard>) -> String {
+    state::key(&format!(
+        "{}-{}-{}",
+        unix_micros(started),
+        std::process::id(),
+        shard.map(|s| s.to_string()).unwrap_or_default()
+    ))
+}
+
+/// The session's id from its session.yaml, or its directory name when that cannot be read
+/// (the reader will say why, in a failures row).
+fn session_id_of(f: &Found) -> String {
+    let dir_name = || {
+        f.dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| f.rel.clone())
+    };
+    let Ok(text) = std::fs::read_to_string(f.dir.join("session.yaml")) else {
+        return dir_name();
+    };
+    text.lines()
+        .find_map(|l| l.strip_prefix("session_id:"))
+        .map(|v| {
+            v.split('#')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .trim_matches(['"', '\''])
+                .to_string()
+        })
+        .filter(|v| !v.is_empty())
+        .unwrap_or_else(dir_name)
+}
+
+fn is_unchanged(ctx: &RunCtx<'_>, prev: Option<&SessionState>, input_hash: &str) -> bool {
+    !ctx.force
+        && ctx.skip_unchanged
+        && prev.is_some_and(|p| {
+            p.status == "ok"
+                && p.input_hash == input_hash
+                && p.config_hash == ctx.config_hash
+                && p.robocal_version == env!("CARGO_PKG_VERSION")
+        })
+}
+
+fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
+    let state_path = state::path(&ctx.out, &f.rel);
+    let prev = state::read(&state_path);
+    let mut stage_seconds = Vec::new();
+    let mut failures: Vec<Failure> = Vec::new();
+    let (files, input_hash) = match state::hash_session(&f.dir, prev.as_ref()) {
+        Ok(h) => h,
+        Err(e) => {
+            failures.push(Failure {
+                stage: "read".into(),
+                error: e.to_string(),
+                file: match &e {
+                    Error::Io { path, .. } => Some(path.display().to_string()),
+                    _ => None,
+                },
+            });
+            (Vec::new(), String::new())
+        }
+    };
+    if failures.is_empty() && is_unchanged(ctx, prev.as_ref(), &input_hash) {
+        return Done {
+            outcome: Outcome::Skipped,
+            stage_seconds,
+        };
+    }
+    let provenance = Provenance {
+        config_hash: &ctx.config_hash,
+        input_hash: &input_hash,
+    };
+    let mut tables_rows: BTreeMap<&'static str, Vec<Vec<tables::Cell>>> = BTreeMap::new();
+    let session = if failures.is_empty() {
+        match Session::read(&f.dir) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                failures.push(Failure {
+                    stage: "read".into(),
+                    error: e.to_string(),
+                    file: e.file().map(|p| p.display().to_string()),
+                });
+                None
+            }
+        }
+    } else {
+        None
+    };
+    if let Some(session) = &session {
+        let values = execute(ctx.plan, session, &mut failures, &mut stage_seconds);
+        let get = |table: &str| {
+            ctx.plan.table(table).and_then(|s| match s {
+                Source::Node { node, port } => values[node].get(port).cloned().flatten(),
+                Source::Session(_) => None,
+            })
+        };
+        let status = if failures.is_empty() { "ok" } else { "partial" };
+        let meta = &session.meta;
+        if let Some(Value::Calibration(c)) = get("calibrations") {
+            tables_rows.insert(
+                "calibrations",
+                vec![tables::calibration_row(meta, &c, status, &provenance)],
+            );
+        }
+        if let Some(Value::Calibration(c)) = get("poses") {
+            tables_rows.insert("poses", tables::pose_rows(meta, &c));
+        }
+        if let Some(Value::Sphere(s)) = get("spheres") {
+            tables_rows.insert("spheres", vec![tables::sphere_row(meta, &s)]);
+        }
+    }
+    let meta = session.as_ref().map(|s| &s.meta);
+    if !failures.is_empty() {
+        let sid = meta.map_or(id, |m| m.session_id.as_str());
+        tables_rows.insert(
+            "failures",
+            tables::failure_rows(
+                sid,
+                meta,
+                &f.dir.display().to_string(),
+                &failures,
+                &provenance,
+            ),
+        );
+    }
+    let date = meta.map_or_else(|| ctx.run_date.clone(), |m| m.recorded_at.utc_date());
+    let key = state::key(&f.rel);
+    let mut outputs = Vec::new();
+    let mut write_failed = None;
+    for table in ["calibrations", "poses", "spheres", "failures"] {
+        let Some(rows) = tables_rows.get(table).filter(|r| !r.is_empty()) else {
+            continue;
+        };
+        let rel = format!("{table}/date={date}/part-{key}.parquet");
+        let written = tables::columns(table)
+            .ok_or_else(|| Error::Invalid(format!("no table {table}")))
+            .and_then(|cols| tables::parquet::batch(cols, rows))
+            .and_then(|b| {
+                tables::parquet::write(
+                    &ctx.out.join(&rel),
+                    &b,
+                    &[
+                        ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
+                        ("robocal.config_hash", ctx.config_hash.clone()),
+                        ("robocal.table", table.to_string()),
+                        ("robocal.session", f.rel.clone()),
+                    ],
+                )
+            });
+        match written {
+            Ok(()) => outputs.push(rel),
+            Err(e) => {
+                write_failed = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    if let Some(e) = write_failed {
+        // The session's previous state stands (or none): the next run redoes it.
+        tracing::error!(session = %id, error = %e, "cannot write the session's tables");
+        return Done {
+            outcome: Outcome::Failed(failures.len() + 1),
+            stage_seconds,
+        };
+    }
+    // Files of the previous run this one did not rewrite (a table no longer produced, or a
+    // session whose date moved) go, so that a rerun replaces and never duplicates.
+    if let Some(p) = &prev {
+        for old in p.outputs.iter().filter(|o| !outputs.contains(o)) {
+            let _ = std::fs::remove_file(ctx.out.join(old));
+        }
+    }
+    let st = SessionState {
+        format: state::FORMAT.into(),
+        rel: f.rel.clone(),
+        session_id: meta.map_or(id.to_string(), |m| m.session_id.clone()),
+        input_hash: input_hash.clone(),
+        config_hash: ctx.config_hash.clone(),
+        robocal_version: env!("CARGO_PKG_VERSION").into(),
+        status: if failures.is_empty() { "ok" } else { "failed" }.into(),
+        files,
+        outputs,
+    };
+    if let Err(e) = state::write(&state_path, &st) {
+        tracing::error!(session = %id, error = %e, "cannot write the session's state");
+    }
+    Done {
+        outcome: if failures.is_empty() {
+            Outcome::Processed
+        } else {
+            Outcome::Failed(failures.len())
+        },
+        stage_seconds,
+    }
+}
+
+/// Runs the nodes in order; returns every node's outputs (`None` where it did not run).
+fn execute(
+    plan: &Plan,
+    session: &Session,
+    failures: &mut Vec<Failure>,
+    seconds: &mut Vec<(String, f64)>,
+) -> Vec<Vec<Option<Value>>> {
+    let source = SessionSource::of(session).values();
+    let mut values: Vec<Vec<Option<Value>>> = vec![Vec::new(); plan.nodes.len()];
+    let ctx = Ctx { session };
+    for &k in &plan.order {
+        let node = &plan.nodes[k];
+        let inputs: Vec<Option<&Value>> = node
+            .inputs
+            .iter()
+            .map(|s| match s {
+                Some(Source::Session(p)) => source.get(*p).and_then(Option::as_ref),
+                Some(Source::Node { node, port }) => {
+                    values[*node].get(*port).and_then(Option::as_ref)
+                }
+                None => None,
+            })
+            .collect();
+        let runnable = node
+            .info
+            .inputs
+            .iter()
+            .zip(&inputs)
+            .all(|(p, v)| p.optional || v.is_some());
+        if !runnable {
+            values[k] = vec![None; node.info.outputs.len()];
+            continue;
+        }
+        let t0 = Instant::now();
+        let ins = Inputs {
+            kind: node.info.kind,
+            ports: node.info.inputs,
+            values: inputs,
+        };
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            (node.info.run)(&ctx, &node.params, &ins)
+        }));
+        seconds.push((node.id.clone(), t0.elapsed().as_secs_f64()));
+        values[k] = match result {
+            Ok(Ok(outs)) => outs.into_iter().map(Some).collect(),
+            Ok(Err(e)) => {
+                failures.push(Failure {
+                    stage: node.id.clone(),
+                    error: e.to_string(),
+                    file: e.file().map(|p| p.display().to_string()),
+                });
+                vec![None; node.info.outputs.len()]
+            }
+            Err(panic) => {
+                let what = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown".into());
+                failures.push(Failure {
+                    stage: node.id.clone(),
+                    error: format!("internal error (a bug in robocal, please report it): {what}"),
+                    file: None,
+                });
+                vec![None; node.info.outputs.len()]
+            }
+        };
+    }
+    values
+}
+
+fn write_run(
+    loaded: &Loaded,
+    s: &Summary,
+    ctx: &RunCtx<'_>,
+    started_at: SystemTime,
+    shard: Option<Shard>,
+) -> Result<()> {
+    use tables::Cell;
+    let n = |x: usize| Cell::I64(Some(i64::try_from(x).unwrap_or(i64::MAX)));
+    let st = |x: String| Cell::Str(Some(x));
+    let row = vec![
+        st(s.run_id.clone()),
+        Cell::Timestamp(Some(unix_micros(started_at))),
+        Cell::Timestamp(Some(unix_micros(SystemTime::now()))),
+        st(s.archive.display().to_string()),
+        st(s.out.display().to_string()),
+        st(loaded.file.display().to_string()),
+        st(ctx.config_hash.clone()),
+        st(env!("CARGO_PKG_VERSION").into()),
+        Cell::Str(shard.map(|s| s.to_string())),
+        n(s.seen),
+        n(s.processed),
+        n(s.skipped),
+        n(s.failed),
+        Cell::StageTimes(
+            s.stage_seconds
+                .iter()
+                .map(|(k, v)| (k.clone(), *v))
+                .collect(),
+        ),
+    ];
+    let batch = tables::parquet::batch(tables::RUNS, &[row])?;
+    tables::parquet::write(
+        &ctx.out.join(format!(
+            "runs/date={}/part-{}.parquet",
+            ctx.run_date, s.run_id
+        )),
+        &batch,
+        &[
+            ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
+            ("robocal.config_hash", ctx.config_hash.clone()),
+            ("robocal.table", "runs".to_string()),
+        ],
+    )
+}
