@@ -30,6 +30,7 @@ use crate::solve::homography::{apply, homography};
 /// Parameters of `circles`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "CirclesParams")]
 pub struct Params {
     /// Minimum blob area, pixels.
     pub min_area_px: usize,

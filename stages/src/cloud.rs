@@ -57,6 +57,7 @@ pub fn transform(
 /// Parameters of `cloud`.
 #[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "CloudParams")]
 pub struct Params {}
 
 /// Stage `cloud`.

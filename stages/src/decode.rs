@@ -65,6 +65,7 @@ pub struct Decoded {
 /// Parameters of `decode`.
 #[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "DecodeParams")]
 pub struct Params {
     /// Refuse JPEG instead of warning.
     #[serde(default)]

@@ -127,6 +127,7 @@ pub fn estimate(camera: &Camera, view: &ViewObs) -> Result<Iso3> {
 /// Parameters of `extrinsics`.
 #[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "ExtrinsicsParams")]
 pub struct Params {}
 
 /// Stage `extrinsics`.

@@ -24,6 +24,7 @@ use crate::{Error, Result};
 /// Parameters of `handeye`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "HandEyeParams")]
 pub struct Params {
     /// Smallest largest relative rotation between poses, degrees.
     pub min_rotation_deg: f64,

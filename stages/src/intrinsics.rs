@@ -25,6 +25,7 @@ use crate::{Error, Result};
 /// Parameters of `intrinsics`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "IntrinsicsParams")]
 pub struct Params {
     /// Which distortion coefficients to estimate.
     pub distortion: DistortionModel,

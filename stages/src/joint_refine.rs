@@ -33,6 +33,7 @@ use crate::{Error, Result};
 /// Parameters of `joint_refine`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "JointRefineParams")]
 pub struct Params {
     pub distortion: DistortionModel,
     /// Correct the perspective bias of circle centroids.

@@ -17,6 +17,7 @@ use crate::{Error, Result};
 /// Parameters of `laser_plane`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "LaserPlaneParams")]
 pub struct Params {
     /// Points further than this many robust sigmas from the line or plane are dropped.
     pub trim_sigmas: f64,

@@ -39,6 +39,7 @@ pub mod circles;
 pub mod cloud;
 pub mod decode;
 pub mod error;
+pub mod external;
 pub mod extrinsics;
 pub mod flow;
 pub mod geometry;

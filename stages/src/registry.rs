@@ -3,8 +3,8 @@
 
 use crate::stage::KindInfo;
 use crate::{
-    circles, cloud, decode, extrinsics, handeye, intrinsics, joint_refine, laser_plane, sphere_fit,
-    stripe,
+    circles, cloud, decode, external, extrinsics, handeye, intrinsics, joint_refine, laser_plane,
+    sphere_fit, stripe,
 };
 
 /// The stage kinds, in their natural order.
@@ -19,6 +19,7 @@ pub const KINDS: &[KindInfo] = &[
     joint_refine::INFO,
     cloud::INFO,
     sphere_fit::INFO,
+    external::INFO,
 ];
 
 /// The registered kind of this name.
@@ -79,9 +80,11 @@ mod tests {
                 "{}: outputs are never optional",
                 k.kind
             );
-            // Every kind accepts an empty params block.
-            (k.check)(&serde_json::Value::Null).expect("defaults");
-            (k.check)(&serde_json::json!({})).expect("empty params");
+            // Every kind but `external` (which needs its command) runs on defaults.
+            if k.kind != "external" {
+                (k.check)(&serde_json::Value::Null).expect("defaults");
+                (k.check)(&serde_json::json!({})).expect("empty params");
+            }
         }
         for p in crate::flow::SOURCE {
             assert!(crate::flow::TYPES.contains(&p.ty), "session.{}", p.name);

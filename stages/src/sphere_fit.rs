@@ -24,6 +24,7 @@ use crate::{Error, Result};
 /// Parameters of `sphere_fit`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "SphereFitParams")]
 pub struct Params {
     /// Inlier tolerance of the start, mm.
     pub start_tolerance_mm: f64,

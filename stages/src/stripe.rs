@@ -25,6 +25,7 @@ use crate::decode::Gray;
 /// Parameters of `stripe`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
+#[schemars(rename = "StripeParams")]
 pub struct Params {
     /// A profile is measured when its peak exceeds this fraction of the stripe's typical peak.
     pub min_peak: f64,

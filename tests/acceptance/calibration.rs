@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use robocal::evaluate::score;
+use robocal_acceptance::copy_dir;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
 use robocal_stages::calibrate::{Params, calibrate};
@@ -120,19 +121,6 @@ fn board_out_of_view_and_laser_off_are_refused_with_the_reason() {
         robocal(&["calibrate", blank.to_str().expect("utf-8")]),
         ExitCode::from(1)
     );
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from).expect("read dir") {
-        let e = e.expect("entry");
-        let target = to.join(e.file_name());
-        if e.file_type().expect("type").is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), target).expect("copy");
-        }
-    }
 }
 
 #[test]

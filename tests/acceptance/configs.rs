@@ -49,3 +49,159 @@ fn every_scenario_parses_and_plans() {
     }
     assert!(n >= 4, "expected the shipped scenarios, found {n}");
 }
+
+/// Every error of a config, `line:column: message`, from loading and planning it.
+fn errors_of(text: &str) -> (Vec<String>, Vec<String>) {
+    let dir = tempfile::tempdir().expect("tmp");
+    let f = dir.path().join("c.yaml");
+    std::fs::write(&f, text).expect("write");
+    let short = |d: &robocal_stages::Diagnostic| {
+        format!(
+            "{}:{}: {}",
+            d.line.unwrap_or(0),
+            d.column.unwrap_or(0),
+            d.message
+        )
+    };
+    match robocal::config::load_with(&f, &|_| None) {
+        Err(d) => (d.0.iter().map(short).collect(), Vec::new()),
+        Ok(loaded) => match robocal::dag::plan(&loaded) {
+            Ok(p) => (Vec::new(), p.warnings.iter().map(short).collect()),
+            Err(i) => (
+                i.errors.0.iter().map(short).collect(),
+                i.warnings.iter().map(short).collect(),
+            ),
+        },
+    }
+}
+
+const HEAD: &str = "format: robocal-pipeline/1\narchive: a\nout: o\n";
+
+#[test]
+fn shipped_configs_are_valid_and_explained() {
+    for name in ["nightly.yaml", "bench.yaml"] {
+        let text = std::fs::read_to_string(repo_root().join("configs").join(name)).expect(name);
+        let (errors, warnings) = errors_of(&text);
+        assert!(
+            errors.is_empty() && warnings.is_empty(),
+            "{name}: {errors:?} {warnings:?}"
+        );
+        let path = repo_root().join("configs").join(name);
+        assert_eq!(
+            crate::robocal(&["validate", path.to_str().expect("utf-8")]),
+            std::process::ExitCode::SUCCESS
+        );
+    }
+    let loaded = robocal::config::load(&repo_root().join("configs/nightly.yaml")).expect("loads");
+    let plan = robocal::dag::plan(&loaded).expect("plans");
+    let text = robocal::dag::explain(&plan);
+    assert!(text.contains("refine (joint_refine)"), "{text}");
+    assert!(
+        text.contains("points : PointCloud <- cloud.points"),
+        "{text}"
+    );
+    let dot = robocal::dag::dot(&plan);
+    assert!(
+        dot.starts_with("digraph robocal {") && dot.contains("\"cloud\" -> \"sphere\""),
+        "{dot}"
+    );
+    // The schema in configs/ is the one the code generates (`robocal schema --out …`).
+    let shipped: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo_root().join("configs/robocal-pipeline.schema.json"))
+            .expect("schema file"),
+    )
+    .expect("json");
+    assert!(
+        shipped == robocal::cli::schema::schema(),
+        "configs/robocal-pipeline.schema.json is stale: run `robocal schema --out configs/robocal-pipeline.schema.json`"
+    );
+}
+
+#[test]
+fn each_validation_error_class_has_its_message() {
+    // Unknown keys, at every level.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}paralelism: 2\nstages:\n  - {{id: b, kind: decode, inputs: {{path: session.board_images}}, param: {{}}}}\n"
+    ));
+    assert_eq!(
+        e,
+        [
+            "4:1: unknown key `paralelism`; expected one of `format`, `archive`, `out`, `stages`, `tables`, `parallelism`, `incremental`",
+            "6:65: unknown key `stages[0].param`; expected one of `id`, `kind`, `inputs`, `params`",
+        ]
+    );
+    // An unknown kind lists the known ones.
+    let (e, _) = errors_of(&format!("{HEAD}stages:\n  - {{id: d, kind: circle}}\n"));
+    assert_eq!(
+        e,
+        [
+            "5:19: node `d`: unknown stage kind `circle`; known kinds: decode, circles, stripe, intrinsics, extrinsics, laser_plane, handeye, joint_refine, cloud, sphere_fit, external"
+        ]
+    );
+    // An input that resolves to nothing names the node, and what exists.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: b, kind: decode, inputs: {{path: session.boards}}}}\n"
+    ));
+    assert_eq!(
+        e,
+        [
+            "5:42: node `b` input `path`: `session.boards` resolves to nothing; outputs that exist: session.board_images, session.stripe_images, session.scan_images, session.robot, session.scan_robot, b.image"
+        ]
+    );
+    // A port of the wrong type.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: b, kind: decode, inputs: {{path: session.board_images}}}}\n  - {{id: d, kind: circles, inputs: {{image: session.board_images}}}}\n"
+    ));
+    assert_eq!(
+        e,
+        ["6:44: node `d` input `image` wants Images, but `session.board_images` is ImagePaths"]
+    );
+    // A cycle, as its chain.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: a, kind: sphere_fit, inputs: {{points: c.points}}}}\n  - {{id: c, kind: external, inputs: {{points: e.points}}, params: {{command: [cat]}}}}\n  - {{id: e, kind: external, inputs: {{points: c.points}}, params: {{command: [cat]}}}}\n"
+    ));
+    assert_eq!(e, ["6:10: cycle: c -> e -> c"]);
+    // Bad params, at the value.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - id: b\n    kind: decode\n    inputs: {{path: session.board_images}}\n  - id: d\n    kind: circles\n    inputs: {{image: b.image}}\n    params:\n      threshold: high\n"
+    ));
+    assert_eq!(
+        e,
+        [
+            "12:18: node `d` (circles): `params.threshold`: invalid type: string \"high\", expected f64"
+        ]
+    );
+    // A required input left out, and an input port the kind does not have.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: b, kind: decode, inputs: {{pth: session.board_images}}}}\n"
+    ));
+    assert_eq!(
+        e,
+        [
+            "5:36: node `b` (decode) has no input `pth`; its inputs: path",
+            "5:10: node `b` (decode): required input `path` (ImagePaths) is not connected",
+        ]
+    );
+    // Every error at once: an unknown kind, a dangling input and bad params in one file.
+    let (e, _) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: x, kind: nope}}\n  - {{id: b, kind: decode, inputs: {{path: session.nothing}}}}\n  - {{id: d, kind: circles, inputs: {{image: b.image}}, params: {{max_seeds: -1}}}}\n"
+    ));
+    assert_eq!(e.len(), 3, "{e:?}");
+    // Warnings are apart and do not invalidate: an output nobody reads.
+    let (e, w) = errors_of(&format!(
+        "{HEAD}stages:\n  - {{id: b, kind: decode, inputs: {{path: session.board_images}}}}\n"
+    ));
+    assert!(e.is_empty(), "{e:?}");
+    assert_eq!(
+        w,
+        ["5:10: output `b.image` (Images) is read by no node and no table"]
+    );
+    // The command's exit status on an invalid config: 78.
+    let dir = tempfile::tempdir().expect("tmp");
+    let f = dir.path().join("bad.yaml");
+    std::fs::write(&f, format!("{HEAD}stages:\n  - {{id: d, kind: circle}}\n")).expect("write");
+    assert_eq!(
+        crate::robocal(&["validate", f.to_str().expect("utf-8")]),
+        std::process::ExitCode::from(78)
+    );
+}

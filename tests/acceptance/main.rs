@@ -3,6 +3,7 @@
 mod calibration;
 mod cli;
 mod configs;
+mod pipeline;
 mod shared_data;
 
 use std::process::ExitCode;

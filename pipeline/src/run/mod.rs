@@ -4,9 +4,10 @@
 //! Per session: hash its files; skip it when its files, the graph's params and robocal's
 //! version are unchanged since its last success; read it (the strict reader); run the nodes in
 //! order, each with its inputs (a node whose required input is absent does not run); turn the
-//! outputs the config names into table rows; write them, then the session's state. A failing
-//! stage becomes a `failures` row and the session's other outputs still stand; nothing one
-//! session does reaches another. The archive is only ever read.
+//! outputs the config names into table rows; write them, then the session's state. The first
+//! failing stage becomes a `failures` row and ends the session's run; what the stages before it
+//! produced still stands (a calibration whose sphere fit failed is written with status
+//! `partial`). Nothing one session does reaches another. The archive is only ever read.
 
 pub mod discover;
 pub mod lock;
@@ -189,6 +190,11 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
         return Ok(summary);
     }
     let _lock = lock::acquire(&out, opts.shard, opts.wait)?;
+    if opts.shard.is_none() {
+        // Holding the output alone: temporaries of a killed run can go (a shard leaves them,
+        // as another shard may be writing its own).
+        sweep_temporaries(&out);
+    }
     let threads = loaded.config.parallelism.threads;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -248,6 +254,27 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
     summary.seconds = started.elapsed().as_secs_f64();
     write_run(loaded, &summary, &ctx, started_at, opts.shard)?;
     Ok(summary)
+}
+
+/// Removes the hidden `.<name>.tmp-<pid>` files a killed run left behind.
+fn sweep_temporaries(dir: &Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        match e.file_type() {
+            Ok(t) if t.is_dir() => sweep_temporaries(&path),
+            Ok(t) if t.is_file() => {
+                let name = e.file_name();
+                let name = name.to_string_lossy();
+                if name.starts_with('.') && name.contains(".tmp-") {
+                    let _ = std::fs::remove_file(&path);
+                }
+            }
+            _ => {}
+        }
+    }
 }
 
 fn unix_seconds(t: SystemTime) -> i64 {
@@ -488,7 +515,9 @@ fn execute(
             .iter()
             .zip(&inputs)
             .all(|(p, v)| p.optional || v.is_some());
-        if !runnable {
+        // A node without its inputs does not run; after a failure nothing more runs, so
+        // that one cause gives one failures row, not one per stage that shares the input.
+        if !runnable || !failures.is_empty() {
             values[k] = vec![None; node.info.outputs.len()];
             continue;
         }

@@ -1,0 +1,579 @@
+//! `robocal run` over simulated archives: every table, read back with Polars; incremental
+//! reruns; SIGKILL and rerun; broken sessions; shards. The archive is simulated once and
+//! shared; a test that changes an archive works on its own copy.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use polars::prelude::*;
+use robocal::config;
+use robocal::dag;
+use robocal::run::{self, Options, Outcome};
+use robocal_acceptance::{copy_dir, repo_root, tree};
+use robocal_datasets::scenario::Scenario;
+
+use crate::robocal;
+
+/// The night count of the shared archive.
+const NIGHTS: usize = 30;
+
+/// A 30-night archive of one station: 5 poses and 10 scan frames a night, so that the whole
+/// archive simulates in about a minute (the pipeline does not care how many).
+fn archive() -> &'static Path {
+    static ARCHIVE: OnceLock<PathBuf> = OnceLock::new();
+    ARCHIVE.get_or_init(|| {
+        let dir = tempfile::tempdir().expect("tmp").keep();
+        let scenario = dir.join("thirty.yaml");
+        std::fs::write(
+            &scenario,
+            format!(
+                "preset: paper\nstation: cell-9\nsensor: ls-2\nstart: 2026-10-01T01:30:00Z\nnights: {NIGHTS}\nseed: 90\nposes: 5\nscan_frames: 10\npixel_sigma: 1.5\nencoder_sigma_deg: 0.0\n"
+            ),
+        )
+        .expect("write scenario");
+        let out = dir.join("archive");
+        Scenario::read(&scenario)
+            .expect("scenario")
+            .write_archive(&out)
+            .expect("simulate");
+        out
+    })
+}
+
+fn nightly() -> PathBuf {
+    repo_root().join("configs/nightly.yaml")
+}
+
+fn frame(out: &Path, table: &str) -> DataFrame {
+    let dir = out.join(table);
+    LazyFrame::scan_parquet(
+        PlRefPath::new(dir.to_str().expect("utf-8")),
+        ScanArgsParquet::default(),
+    )
+    .and_then(LazyFrame::collect)
+    .unwrap_or_else(|e| panic!("polars reads {}: {e}", dir.display()))
+}
+
+/// The table files (runs excepted: each run adds its own), with their bytes.
+fn table_files(out: &Path) -> BTreeMap<String, Vec<u8>> {
+    tree(out)
+        .into_iter()
+        .filter(|(k, _)| k.ends_with(".parquet") && !k.starts_with("runs/"))
+        .collect()
+}
+
+fn run_in_process(config: &Path, archive: &Path, out: &Path, extra: &[&str]) -> ExitCode {
+    let mut args = vec![
+        "run",
+        config.to_str().expect("utf-8"),
+        "--archive",
+        archive.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    args.extend_from_slice(extra);
+    robocal(&args)
+}
+
+fn summary(archive: &Path, out: &Path, opts: Options) -> run::Summary {
+    let loaded = config::load(&nightly()).expect("nightly.yaml loads");
+    let plan = dag::plan(&loaded).expect("nightly.yaml plans");
+    run::run(
+        &loaded,
+        &plan,
+        &Options {
+            archive: Some(archive.to_path_buf()),
+            out: Some(out.to_path_buf()),
+            ..opts
+        },
+    )
+    .expect("the run proceeds")
+}
+
+fn col_f64(df: &DataFrame, name: &str) -> Vec<f64> {
+    df.column(name)
+        .and_then(|c| c.f64().map(|a| a.into_no_null_iter().collect()))
+        .unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn nightly_over_thirty_nights_then_incremental_reruns() {
+    let work = tempfile::tempdir().expect("tmp");
+    let arch = work.path().join("archive");
+    copy_dir(archive(), &arch);
+    let before = tree(&arch);
+    let out = work.path().join("out");
+    assert_eq!(
+        run_in_process(&nightly(), &arch, &out, &[]),
+        ExitCode::SUCCESS
+    );
+    let cal = frame(&out, "calibrations");
+    assert_eq!(cal.height(), NIGHTS);
+    let status: Vec<String> = cal
+        .column("status")
+        .and_then(|c| {
+            c.str()
+                .map(|s| s.iter().map(|x| x.unwrap_or("").to_string()).collect())
+        })
+        .expect("status");
+    assert!(status.iter().all(|s| *s == "ok"), "{status:?}");
+    // The hive partition is a date column, one per night.
+    let dates = cal.column("date").expect("date partition");
+    assert!(
+        matches!(dates.dtype(), DataType::Date),
+        "{:?}",
+        dates.dtype()
+    );
+    assert_eq!(dates.n_unique().expect("unique"), NIGHTS);
+    // Every night carries its uncertainty: the focal length's, a fraction of a pixel.
+    for s in col_f64(&cal, "fu_px_sd") {
+        assert!(s > 0.0 && s < 1.0, "fu sd {s}");
+    }
+    let poses = frame(&out, "poses");
+    assert_eq!(poses.height(), NIGHTS * 5);
+    let spheres = frame(&out, "spheres");
+    assert_eq!(spheres.height(), NIGHTS);
+    // Each night's diameter against the certificate (44.8614 mm): within 0.05 mm, about
+    // 10 standard deviations of a 10-frame scan (the tolerance is for a gross error only).
+    for (d, r) in col_f64(&spheres, "diameter_mm")
+        .iter()
+        .zip(col_f64(&spheres, "reference_diameter_mm"))
+    {
+        assert!((d - r).abs() < 0.05, "diameter {d} against {r}");
+    }
+    let runs = frame(&out, "runs");
+    assert_eq!(runs.height(), 1);
+    assert!(
+        !out.join("failures").exists(),
+        "no failures on a good archive"
+    );
+
+    // A rerun with nothing new processes nothing and changes no table file.
+    let tables = table_files(&out);
+    let s = summary(&arch, &out, Options::default());
+    assert_eq!((s.processed, s.skipped, s.failed), (0, NIGHTS, 0));
+    assert_eq!(
+        table_files(&out),
+        tables,
+        "a rerun leaves every table file as it was"
+    );
+    assert_eq!(frame(&out, "runs").height(), 2, "one runs row per run");
+
+    // One more night: exactly that one is processed.
+    let extra = work.path().join("extra.yaml");
+    std::fs::write(
+        &extra,
+        "preset: paper\nstation: cell-9\nsensor: ls-2\nstart: 2026-10-31T01:30:00Z\nnights: 1\nseed: 91\nposes: 5\nscan_frames: 10\n",
+    )
+    .expect("write");
+    Scenario::read(&extra)
+        .expect("scenario")
+        .write_archive(&arch)
+        .expect("simulate");
+    let s = summary(&arch, &out, Options::default());
+    assert_eq!((s.processed, s.skipped, s.failed), (1, NIGHTS, 0));
+    let after = table_files(&out);
+    assert_eq!(
+        after.len(),
+        tables.len() + 3,
+        "one more file in each of three tables"
+    );
+    for (k, v) in &tables {
+        assert_eq!(after.get(k), Some(v), "{k} unchanged");
+    }
+    assert_eq!(frame(&out, "calibrations").height(), NIGHTS + 1);
+    // The archive is only ever read (the added night aside).
+    let now = tree(&arch);
+    for (k, v) in &before {
+        assert_eq!(now.get(k), Some(v), "archive file {k}");
+    }
+    // --force reprocesses, and replaces rather than duplicates.
+    let s = summary(
+        &arch,
+        &out,
+        Options {
+            force: true,
+            sessions: Some("cell-9-2026-10-0*".into()),
+            ..Options::default()
+        },
+    );
+    assert_eq!(s.processed, 9);
+    assert_eq!(frame(&out, "calibrations").height(), NIGHTS + 1);
+}
+
+#[test]
+fn shards_cover_every_session_exactly_once() {
+    let out = tempfile::tempdir().expect("tmp");
+    let all: Vec<String> = summary(
+        archive(),
+        out.path(),
+        Options {
+            dry_run: true,
+            ..Options::default()
+        },
+    )
+    .sessions
+    .into_iter()
+    .map(|(id, _)| id)
+    .collect();
+    assert_eq!(all.len(), NIGHTS);
+    for n in [2u64, 3, 7] {
+        let mut seen: Vec<String> = Vec::new();
+        for k in 0..n {
+            let s = summary(
+                archive(),
+                out.path(),
+                Options {
+                    dry_run: true,
+                    shard: Some(run::discover::Shard { index: k, count: n }),
+                    ..Options::default()
+                },
+            );
+            seen.extend(s.sessions.into_iter().map(|(id, _)| id));
+        }
+        seen.sort();
+        let mut want = all.clone();
+        want.sort();
+        assert_eq!(seen, want, "{n} shards");
+    }
+    // Two real shards side by side into one output write disjoint files, all the sessions.
+    let few = "cell-9-2026-10-1?T*";
+    let shard = |k: &str| {
+        run_in_process(
+            &nightly(),
+            archive(),
+            out.path(),
+            &["--sessions", few, "--shard", k],
+        )
+    };
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(|| shard("0/2"));
+        let b = s.spawn(|| shard("1/2"));
+        (a.join().expect("shard 0"), b.join().expect("shard 1"))
+    });
+    assert_eq!((a, b), (ExitCode::SUCCESS, ExitCode::SUCCESS));
+    let cal = frame(out.path(), "calibrations");
+    assert_eq!(cal.height(), 10, "sessions 10 to 19, once each");
+    assert_eq!(
+        frame(out.path(), "runs").height(),
+        2,
+        "one runs row per shard"
+    );
+}
+
+/// The process under test (built from pipeline/src/main.rs).
+fn binary() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_robocal-under-test"))
+}
+
+#[test]
+fn sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_tables() {
+    let few = "cell-9-2026-10-2?T*";
+    let reference = tempfile::tempdir().expect("tmp");
+    assert_eq!(
+        run_in_process(
+            &nightly(),
+            archive(),
+            reference.path(),
+            &["--sessions", few]
+        ),
+        ExitCode::SUCCESS
+    );
+    let want = table_files(reference.path());
+    assert_eq!(want.len(), 30, "ten sessions, three tables");
+    let out = tempfile::tempdir().expect("tmp");
+    let args = |c: &mut Command| {
+        c.arg("run")
+            .arg(nightly())
+            .arg("--archive")
+            .arg(archive())
+            .arg("--out")
+            .arg(out.path())
+            .arg("--sessions")
+            .arg(few)
+            .env("RAYON_NUM_THREADS", "2");
+    };
+    // Killed at moments spread over a run (about 4 s here in a debug build), each run
+    // picking up what the one before left.
+    for ms in [150u64, 700, 1300, 400, 2100, 900, 3000] {
+        let mut c = Command::new(binary());
+        args(&mut c);
+        let mut child = c
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("spawn");
+        std::thread::sleep(Duration::from_millis(ms));
+        let _ = child.kill(); // SIGKILL
+        let _ = child.wait();
+        // Whatever is visible is whole: every .parquet file Polars can read.
+        for table in ["calibrations", "poses", "spheres"] {
+            if tree(&out.path().join(table))
+                .keys()
+                .any(|k| k.ends_with(".parquet"))
+            {
+                frame(out.path(), table);
+            }
+        }
+    }
+    let mut c = Command::new(binary());
+    args(&mut c);
+    let status = c.output().expect("final run");
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert_eq!(
+        table_files(out.path()),
+        want,
+        "the same files, byte for byte, as the uninterrupted run"
+    );
+    // No temporaries are left behind either.
+    assert!(
+        tree(out.path()).keys().all(|k| !k.contains(".tmp-")),
+        "temporaries swept"
+    );
+}
+
+/// A copy of the first good session of the shared archive, as `name`, changed by `edit`.
+fn broken(root: &Path, name: &str, edit: impl FnOnce(&Path)) -> PathBuf {
+    let src = std::fs::read_dir(archive().join("2026-10-01"))
+        .expect("night dir")
+        .flatten()
+        .next()
+        .expect("a session")
+        .path();
+    let dir = root.join(name);
+    copy_dir(&src, &dir);
+    let yaml = dir.join("session.yaml");
+    let text = std::fs::read_to_string(&yaml).expect("session.yaml");
+    let old_id = text
+        .lines()
+        .find_map(|l| l.strip_prefix("session_id: "))
+        .expect("session_id")
+        .trim()
+        .to_string();
+    std::fs::write(&yaml, text.replace(&old_id, name)).expect("rename the session");
+    edit(&dir);
+    dir
+}
+
+fn first_image(dir: &Path) -> PathBuf {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("board"))
+        .expect("board/")
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    v.sort();
+    v.remove(0)
+}
+
+fn edit_csv(dir: &Path, f: impl Fn(&str) -> String) {
+    let p = dir.join("poses.csv");
+    let text = std::fs::read_to_string(&p).expect("poses.csv");
+    std::fs::write(&p, f(&text)).expect("write");
+}
+
+#[test]
+fn broken_sessions_fail_alone_with_their_file_and_reason() {
+    let work = tempfile::tempdir().expect("tmp");
+    let arch = work.path().join("archive");
+    for night in ["2026-10-02", "2026-10-03", "2026-10-04"] {
+        copy_dir(&archive().join(night), &arch.join(night));
+    }
+    let bad = arch.join("broken");
+    let cases: Vec<(&str, &str, &str)> = vec![
+        // (session, file the failure names, words of the reason)
+        ("truncated-png", "board/", "board"),
+        ("zero-byte", "board/", "board"),
+        ("missing-image", "poses.csv", "does not exist"),
+        ("nan-in-csv", "poses.csv", "NaN"),
+        ("unknown-key", "session.yaml", "unknown key `colour`"),
+        ("escaping-path", "poses.csv", ".."),
+        ("two-poses", "", "3"),
+    ];
+    broken(&bad, "truncated-png", |d| {
+        let img = first_image(d);
+        let bytes = std::fs::read(&img).expect("read");
+        std::fs::write(&img, &bytes[..bytes.len() / 3]).expect("truncate");
+    });
+    broken(&bad, "zero-byte", |d| {
+        std::fs::write(first_image(d), b"").expect("empty");
+    });
+    broken(&bad, "missing-image", |d| {
+        std::fs::remove_file(first_image(d)).expect("remove");
+    });
+    broken(&bad, "nan-in-csv", |d| {
+        edit_csv(d, |t| {
+            let mut lines: Vec<String> = t.lines().map(String::from).collect();
+            let mut cells: Vec<String> = lines[1].split(',').map(String::from).collect();
+            cells[1] = "NaN".into();
+            lines[1] = cells.join(",");
+            lines.join("\n") + "\n"
+        });
+    });
+    broken(&bad, "unknown-key", |d| {
+        let p = d.join("session.yaml");
+        let t = std::fs::read_to_string(&p).expect("read");
+        std::fs::write(&p, format!("{t}colour: blue\n")).expect("write");
+    });
+    broken(&bad, "escaping-path", |d| {
+        edit_csv(d, |t| t.replacen("board/", "../board/", 1));
+    });
+    broken(&bad, "two-poses", |d| {
+        edit_csv(d, |t| {
+            t.lines().take(3).collect::<Vec<_>>().join("\n") + "\n"
+        });
+    });
+    let before = tree(&arch);
+    let out = work.path().join("out");
+    assert_eq!(
+        run_in_process(&nightly(), &arch, &out, &[]),
+        ExitCode::from(1),
+        "some sessions failed"
+    );
+    assert_eq!(tree(&arch), before, "the archive is untouched");
+    let cal = frame(&out, "calibrations");
+    assert_eq!(cal.height(), 3, "every good session is in calibrations");
+    let failures = frame(&out, "failures");
+    assert_eq!(failures.height(), cases.len(), "one row per broken session");
+    let strs = |name: &str| -> Vec<String> {
+        failures
+            .column(name)
+            .and_then(|c| {
+                c.str()
+                    .map(|s| s.iter().map(|x| x.unwrap_or("").to_string()).collect())
+            })
+            .expect(name)
+    };
+    let (ids, files, errors) = (strs("session_id"), strs("file"), strs("error"));
+    for (session, file, words) in &cases {
+        let i = ids
+            .iter()
+            .position(|id| id == session)
+            .unwrap_or_else(|| panic!("{session} has no failures row: {ids:?}"));
+        assert!(
+            files[i].contains(file) && files[i].contains(session),
+            "{session}: file `{}`",
+            files[i]
+        );
+        assert!(errors[i].contains(words), "{session}: `{}`", errors[i]);
+    }
+    // The failures stay failures on a rerun (retried, same rows), the good ones are skipped.
+    let s = summary(&arch, &out, Options::default());
+    assert_eq!((s.skipped, s.failed), (3, cases.len()));
+    assert!(
+        s.sessions
+            .iter()
+            .filter(|(_, o)| matches!(o, Outcome::Failed(1)))
+            .count()
+            == cases.len()
+    );
+}
+
+/// configs/nightly.yaml with an external node between `cloud` and `sphere`.
+fn with_external(dir: &Path, command: &[&str]) -> PathBuf {
+    let text = std::fs::read_to_string(nightly()).expect("nightly.yaml");
+    let list = command
+        .iter()
+        .map(|c| format!("\"{c}\""))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let text = text.replace(
+        "  - id: sphere\n    kind: sphere_fit\n    inputs: {points: cloud.points, calibration: refine.calibration}\n",
+        &format!(
+            "  - id: filter\n    kind: external\n    inputs: {{points: cloud.points}}\n    params: {{command: [{list}], timeout_s: 60}}\n  - id: sphere\n    kind: sphere_fit\n    inputs: {{points: filter.points, calibration: refine.calibration}}\n"
+        ),
+    );
+    assert!(
+        text.contains("kind: external"),
+        "nightly.yaml's sphere node moved"
+    );
+    let path = dir.join("external.yaml");
+    std::fs::write(&path, text).expect("write config");
+    path
+}
+
+#[test]
+fn an_external_stage_filters_the_cloud_over_arrow_ipc() {
+    let work = tempfile::tempdir().expect("tmp");
+    let one = ["--sessions", "cell-9-2026-10-05T*"];
+    let plain = work.path().join("plain");
+    assert_eq!(
+        run_in_process(&nightly(), archive(), &plain, &one),
+        ExitCode::SUCCESS
+    );
+    let base = frame(&plain, "spheres");
+    let centre_z = col_f64(&base, "center_z_mm")[0];
+    let total = |df: &DataFrame| {
+        let c = |n: &str| {
+            df.column(n)
+                .and_then(|c| c.i64().map(|a| a.get(0)))
+                .expect(n)
+        };
+        c("points_used").unwrap_or(0) + c("points_rejected").unwrap_or(0)
+    };
+    let script = repo_root().join("tests/scripts/clip_below_table.py");
+    let script = script.to_str().expect("utf-8");
+    // Keeping every point: the same sphere as without the stage, to the last bit.
+    let all = work.path().join("all");
+    let cfg = with_external(work.path(), &["python3", script, "-1e9"]);
+    assert_eq!(
+        run_in_process(&cfg, archive(), &all, &one),
+        ExitCode::SUCCESS
+    );
+    let same = frame(&all, "spheres");
+    assert_eq!(col_f64(&same, "diameter_mm"), col_f64(&base, "diameter_mm"));
+    assert_eq!(total(&same), total(&base));
+    // Keeping the points above the sphere's centre: fewer points, the same ball within
+    // 0.05 mm (a cap of the sphere determines it less well, not differently).
+    let cap = work.path().join("cap");
+    let cfg = with_external(work.path(), &["python3", script, &format!("{centre_z}")]);
+    assert_eq!(
+        run_in_process(&cfg, archive(), &cap, &one),
+        ExitCode::SUCCESS
+    );
+    let clipped = frame(&cap, "spheres");
+    assert!(
+        total(&clipped) < total(&base),
+        "{} < {}",
+        total(&clipped),
+        total(&base)
+    );
+    let d = col_f64(&clipped, "diameter_mm")[0];
+    let r = col_f64(&clipped, "reference_diameter_mm")[0];
+    assert!((d - r).abs() < 0.05, "{d} against {r}");
+    // A command that fails: a failures row naming it with its stderr; the calibration stands.
+    let bad = work.path().join("bad");
+    let cfg = with_external(
+        work.path(),
+        &[
+            "python3",
+            "-c",
+            "import sys; print('no luck', file=sys.stderr); sys.exit(3)",
+        ],
+    );
+    assert_eq!(
+        run_in_process(&cfg, archive(), &bad, &one),
+        ExitCode::from(1)
+    );
+    let f = frame(&bad, "failures");
+    let msg = f
+        .column("error")
+        .and_then(|c| c.str().map(|s| s.get(0).unwrap_or("").to_string()))
+        .expect("error");
+    assert!(
+        msg.contains("exited with") && msg.contains("no luck"),
+        "{msg}"
+    );
+    let cal = frame(&bad, "calibrations");
+    let status = cal
+        .column("status")
+        .and_then(|c| c.str().map(|s| s.get(0).unwrap_or("").to_string()))
+        .expect("status");
+    assert_eq!(status, "partial");
+}
