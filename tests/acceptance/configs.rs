@@ -205,3 +205,162 @@ fn each_validation_error_class_has_its_message() {
         std::process::ExitCode::from(78)
     );
 }
+
+/// The scheduling files in deploy/: each parses, runs `robocal run` on the nightly config,
+/// and the cluster ones shard through the environment robocal reads.
+#[test]
+fn deploy_files_parse_and_run_the_nightly_config() {
+    use robocal_stages::session::yaml::{Node, Value, parse};
+    let deploy = repo_root().join("deploy");
+    let read =
+        |p: &str| std::fs::read_to_string(deploy.join(p)).unwrap_or_else(|e| panic!("{p}: {e}"));
+    // systemd: INI sections and keys; `systemd-analyze verify` where the machine has it.
+    let ini = |text: &str| -> Vec<(String, String, String)> {
+        let mut section = String::new();
+        let mut out = Vec::new();
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = s.to_string();
+                continue;
+            }
+            let (k, v) = line
+                .split_once('=')
+                .unwrap_or_else(|| panic!("line {}: {line}", n + 1));
+            assert!(
+                !section.is_empty(),
+                "line {}: a key before any section",
+                n + 1
+            );
+            out.push((section.clone(), k.to_string(), v.to_string()));
+        }
+        out
+    };
+    let service = read("systemd/robocal-nightly.service");
+    let keys = ini(&service);
+    let exec = keys
+        .iter()
+        .find(|(s, k, _)| s == "Service" && k == "ExecStart")
+        .map(|(_, _, v)| v.clone())
+        .expect("ExecStart");
+    assert!(
+        exec.contains("robocal run") && exec.contains("configs/nightly.yaml"),
+        "{exec}"
+    );
+    assert!(
+        keys.iter()
+            .any(|(s, k, v)| s == "Service" && k == "SuccessExitStatus" && v == "1")
+    );
+    let timer = read("systemd/robocal-nightly.timer");
+    let tkeys = ini(&timer);
+    assert!(
+        tkeys
+            .iter()
+            .any(|(s, k, _)| s == "Timer" && k == "OnCalendar")
+    );
+    assert!(
+        tkeys
+            .iter()
+            .any(|(s, k, v)| s == "Timer" && k == "Unit" && v == "robocal-nightly.service")
+    );
+    if let Ok(o) = std::process::Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        && o.status.success()
+    {
+        let dir = tempfile::tempdir().expect("tmp");
+        // The unit as installed, with a program and a user this machine has.
+        let unit = service
+            .replace("/opt/robocal/bin/robocal", "/bin/true")
+            .replace("User=robocal", "User=root")
+            .replace("Group=robocal", "Group=root");
+        std::fs::write(dir.path().join("robocal-nightly.service"), unit).expect("write");
+        std::fs::write(dir.path().join("robocal-nightly.timer"), &timer).expect("write");
+        let o = std::process::Command::new("systemd-analyze")
+            .arg("verify")
+            .arg("--man=no")
+            .arg(dir.path().join("robocal-nightly.service"))
+            .arg(dir.path().join("robocal-nightly.timer"))
+            .output()
+            .expect("systemd-analyze");
+        assert!(
+            o.status.success() && o.stderr.is_empty(),
+            "systemd-analyze verify: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    // cron: five time fields in range, then the command.
+    let cron = read("cron/robocal.cron");
+    let lines: Vec<&str> = cron
+        .lines()
+        .filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'))
+        .collect();
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    let fields: Vec<&str> = lines[0].split_whitespace().collect();
+    for (f, (lo, hi)) in fields
+        .iter()
+        .zip([(0, 59), (0, 23), (1, 31), (1, 12), (0, 7)])
+    {
+        if *f != "*" {
+            let v: u32 = f.parse().unwrap_or_else(|_| panic!("cron field `{f}`"));
+            assert!((lo..=hi).contains(&v), "cron field {f} out of {lo}..={hi}");
+        }
+    }
+    assert!(
+        fields[5..].join(" ").contains("robocal run"),
+        "{}",
+        lines[0]
+    );
+    // Slurm: a shell script bash accepts, an array, robocal run.
+    let sbatch = deploy.join("slurm/robocal-array.sbatch");
+    let o = std::process::Command::new("bash")
+        .arg("-n")
+        .arg(&sbatch)
+        .output()
+        .expect("bash");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = read("slurm/robocal-array.sbatch");
+    assert!(
+        text.contains("#SBATCH --array=") && text.contains("robocal run"),
+        "{text}"
+    );
+    // Kubernetes: a CronJob of an Indexed Job whose completions equal ROBOCAL_SHARDS.
+    let text = read("kubernetes/robocal-cronjob.yaml");
+    let root = parse(&text).expect("YAML").expect("a document");
+    fn get<'a>(n: &'a Node, path: &[&str]) -> &'a Node {
+        path.iter().fold(n, |n, k| match &n.value {
+            Value::Map(e) => e
+                .iter()
+                .find(|(key, _)| matches!(&key.value, Value::Scalar { text, .. } if text == k))
+                .map(|(_, v)| v)
+                .unwrap_or_else(|| panic!("no `{k}`")),
+            _ => panic!("`{k}` under a non-mapping"),
+        })
+    }
+    let scalar = |n: &Node| match &n.value {
+        Value::Scalar { text, .. } => text.clone(),
+        _ => panic!("not a scalar"),
+    };
+    assert_eq!(scalar(get(&root, &["kind"])), "CronJob");
+    let job = get(&root, &["spec", "jobTemplate", "spec"]);
+    assert_eq!(scalar(get(job, &["completionMode"])), "Indexed");
+    let completions = scalar(get(job, &["completions"]));
+    let Value::Seq(containers) = &get(job, &["template", "spec", "containers"]).value else {
+        panic!("containers");
+    };
+    let Value::Seq(env) = &get(&containers[0], &["env"]).value else {
+        panic!("env");
+    };
+    let shards = env
+        .iter()
+        .find(|e| scalar(get(e, &["name"])) == "ROBOCAL_SHARDS")
+        .map(|e| scalar(get(e, &["value"])))
+        .expect("ROBOCAL_SHARDS");
+    assert_eq!(
+        shards, completions,
+        "ROBOCAL_SHARDS must equal the Job's completions"
+    );
+}

@@ -151,8 +151,18 @@ pub fn load(file: &Path) -> Result<Loaded, Diagnostics> {
 pub fn load_with(file: &Path, env: &dyn Fn(&str) -> Option<String>) -> Result<Loaded, Diagnostics> {
     let text = std::fs::read_to_string(file)
         .map_err(|e| Diagnostics(vec![Diagnostic::file(file, format!("cannot read: {e}"))]))?;
+    load_text(file, &text, env)
+}
+
+/// Reads a configuration from its text; `file` names it in messages and is where relative
+/// paths are taken from.
+pub fn load_text(
+    file: &Path,
+    text: &str,
+    env: &dyn Fn(&str) -> Option<String>,
+) -> Result<Loaded, Diagnostics> {
     let mut diags = Vec::new();
-    let Some(mut root) = robocal_stages::session::yaml::parse_file(file, &text, &mut diags) else {
+    let Some(mut root) = robocal_stages::session::yaml::parse_file(file, text, &mut diags) else {
         return Err(Diagnostics(diags));
     };
     let mut problems = Vec::new();

@@ -1,8 +1,9 @@
 //! Finding the sessions of an archive, choosing a shard's share, and `--sessions` globs.
 //!
 //! Every directory holding a `session.yaml` is a session (SESSION_FORMAT.md); the walk does
-//! not descend into a session, nor follow symbolic links to directories, and lists sessions
-//! in path order so that every run sees them in the same order.
+//! not descend into a session, nor into hidden directories (a writer's temporaries), nor
+//! follow symbolic links to directories, and lists sessions in path order so that every run
+//! sees them in the same order.
 
 use std::path::{Path, PathBuf};
 
@@ -50,6 +51,9 @@ fn walk(archive: &Path, dir: &Path, out: &mut Vec<Found>) -> Result<()> {
         .map_err(|e| Error::io(dir, e))?
         .filter_map(|e| e.ok())
         .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+        // Hidden directories are a writer's temporaries (the simulator renames a session
+        // into place when it is whole), never sessions.
+        .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
         .map(|e| e.path())
         .collect();
     entries.sort();
