@@ -577,3 +577,48 @@ fn an_external_stage_filters_the_cloud_over_arrow_ipc() {
         .expect("status");
     assert_eq!(status, "partial");
 }
+
+#[test]
+fn a_bench_session_runs_through_either_config_and_a_held_lock_refuses_a_second_run() {
+    use robocal_datasets::preset::Cell;
+    use robocal_datasets::simulate::{Options as Sim, Variant, write_session};
+    let work = tempfile::tempdir().expect("tmp");
+    let arch = work.path().join("bench");
+    let mut opts = Sim::new(41);
+    opts.scan_frames = 0;
+    opts.poses = 5;
+    opts.variant = Variant::Bench;
+    write_session(&Cell::preset("paper").expect("preset"), &opts, &arch).expect("simulates");
+    for config in ["nightly.yaml", "bench.yaml"] {
+        let out = work.path().join(config);
+        let cfg = repo_root().join("configs").join(config);
+        assert_eq!(
+            run_in_process(&cfg, &arch, &out, &[]),
+            ExitCode::SUCCESS,
+            "{config}"
+        );
+        let cal = frame(&out, "calibrations");
+        assert_eq!(cal.height(), 1, "{config}");
+        // No robot: no X (a null, not a number), a laser plane from the stripes.
+        let x = cal.column("x_tx_mm").expect("x_tx_mm");
+        assert_eq!(x.null_count(), 1, "{config}: X is null");
+        assert_eq!(col_f64(&cal, "plane_d_mm").len(), 1, "{config}: a plane");
+        assert!(
+            !out.join("spheres").exists(),
+            "{config}: no scan, no sphere"
+        );
+    }
+    // While another run holds the output, a run is refused (exit 2) and writes nothing.
+    let out = work.path().join("locked");
+    let held = run::lock::acquire(&out, None, false).expect("lock");
+    assert_eq!(
+        run_in_process(&nightly(), &arch, &out, &["--force"]),
+        ExitCode::from(2)
+    );
+    assert!(!out.join("calibrations").exists());
+    drop(held);
+    assert_eq!(
+        run_in_process(&nightly(), &arch, &out, &[]),
+        ExitCode::SUCCESS
+    );
+}
