@@ -308,18 +308,24 @@ fn session_id_of(f: &Found) -> String {
     let Ok(text) = std::fs::read_to_string(f.dir.join("session.yaml")) else {
         return dir_name();
     };
-    text.lines()
-        .find_map(|l| l.strip_prefix("session_id:"))
-        .map(|v| {
-            v.split('#')
-                .next()
-                .unwrap_or("")
-                .trim()
-                .trim_matches(['"', '\''])
-                .to_string()
-        })
-        .filter(|v| !v.is_empty())
-        .unwrap_or_else(dir_name)
+    use robocal_stages::session::yaml::{Value as Yaml, parse};
+    let id = match parse(&text) {
+        Ok(Some(root)) => match root.value {
+            Yaml::Map(entries) => entries
+                .into_iter()
+                .find_map(|(k, v)| match (k.value, v.value) {
+                    (Yaml::Scalar { text: k, .. }, Yaml::Scalar { text: v, .. })
+                        if k == "session_id" && !v.is_empty() =>
+                    {
+                        Some(v)
+                    }
+                    _ => None,
+                }),
+            _ => None,
+        },
+        _ => None,
+    };
+    id.unwrap_or_else(dir_name)
 }
 
 fn is_unchanged(ctx: &RunCtx<'_>, prev: Option<&SessionState>, input_hash: &str) -> bool {

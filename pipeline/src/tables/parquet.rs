@@ -194,17 +194,7 @@ pub fn batch(columns: &[Column], rows: &[Vec<Cell>]) -> Result<RecordBatch> {
 
 /// Writes `batch` to `path` atomically, with `metadata` in the file's key–value metadata.
 pub fn write(path: &Path, batch: &RecordBatch, metadata: &[(&str, String)]) -> Result<()> {
-    let dir = path
-        .parent()
-        .ok_or_else(|| Error::Invalid(format!("{}: no parent directory", path.display())))?;
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let name = path
-        .file_name()
-        .and_then(|n| n.to_str())
-        .ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| -> Result<()> {
-        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    atomic(path, |file, tmp| {
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata(Some(
@@ -215,45 +205,45 @@ pub fn write(path: &Path, batch: &RecordBatch, metadata: &[(&str, String)]) -> R
             ))
             .build();
         let table_err = |e: parquet::errors::ParquetError| Error::Table {
-            path: tmp.clone(),
+            path: tmp.to_path_buf(),
             message: e.to_string(),
         };
         let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(table_err)?;
         w.write(batch).map_err(table_err)?;
-        let mut file = w.into_inner().map_err(table_err)?;
-        file.flush().map_err(|e| Error::io(&tmp, e))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
+        w.into_inner().map_err(table_err)?;
         Ok(())
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
-    }
-    if let Err(e) = std::fs::rename(&tmp, path) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
-    }
-    sync_dir(dir);
-    Ok(())
+    })
 }
 
 /// Writes bytes to `path` the same way (state files).
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
+    atomic(path, |file, tmp| {
+        file.write_all(bytes).map_err(|e| Error::io(tmp, e))
+    })
+}
+
+/// Creates `path`'s hidden temporary, lets `fill` write it, syncs it and renames it into
+/// place; on any error the temporary goes and `path` is as it was.
+fn atomic(path: &Path, fill: impl FnOnce(&mut File, &Path) -> Result<()>) -> Result<()> {
     let dir = path
         .parent()
         .ok_or_else(|| Error::Invalid(format!("{}: no parent directory", path.display())))?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("state");
+    let name = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
     let written = File::create(&tmp)
-        .and_then(|mut f| {
-            f.write_all(bytes)?;
-            f.sync_all()
+        .map_err(|e| Error::io(&tmp, e))
+        .and_then(|mut file| {
+            fill(&mut file, &tmp)?;
+            file.sync_all().map_err(|e| Error::io(&tmp, e))
         })
-        .and_then(|()| std::fs::rename(&tmp, path));
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
     if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(path, e));
+        return Err(e);
     }
     sync_dir(dir);
     Ok(())
