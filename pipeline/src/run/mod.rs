@@ -223,6 +223,10 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
                         b.set_message(id.clone());
                         b.inc(1);
                     }
+                    // Unchanged sessions are the bulk of a nightly run: not worth a line each.
+                    None if done.outcome == Outcome::Skipped => {
+                        tracing::debug!(session = %id, "unchanged, skipped")
+                    }
                     None => tracing::info!(
                         session = %id,
                         outcome = ?done.outcome,
