@@ -621,4 +621,11 @@ fn a_bench_session_runs_through_either_config_and_a_held_lock_refuses_a_second_r
         run_in_process(&nightly(), &arch, &out, &[]),
         ExitCode::SUCCESS
     );
+    // An output inside the archive is refused: the archive is never written.
+    let inside = arch.join("tables");
+    assert_eq!(
+        run_in_process(&nightly(), &arch, &inside, &[]),
+        ExitCode::from(2)
+    );
+    assert!(!inside.exists());
 }

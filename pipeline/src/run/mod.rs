@@ -93,6 +93,21 @@ pub fn config_hash(loaded: &Loaded) -> String {
     blake3::hash(graph.to_string().as_bytes()).to_hex()[..16].to_string()
 }
 
+/// The absolute path with symbolic links resolved, for a path that may not exist yet: its
+/// deepest existing ancestor canonicalised, the rest appended.
+fn real_path(p: &Path) -> Option<PathBuf> {
+    let abs = std::path::absolute(p).ok()?;
+    let mut rest = Vec::new();
+    let mut cur = abs.as_path();
+    loop {
+        if let Ok(c) = std::fs::canonicalize(cur) {
+            return Some(rest.iter().rev().fold(c, |acc, part| acc.join(part)));
+        }
+        rest.push(cur.file_name()?.to_os_string());
+        cur = cur.parent()?;
+    }
+}
+
 fn resolve(base: &Path, p: &Path) -> PathBuf {
     if p.is_absolute() {
         p.to_path_buf()
@@ -131,10 +146,8 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
         .clone()
         .unwrap_or_else(|| resolve(&base, &loaded.config.out));
     let found = discover::sessions(&archive)?;
-    if let (Ok(a), Ok(o)) = (
-        std::fs::canonicalize(&archive),
-        std::fs::canonicalize(out.parent().unwrap_or(Path::new("."))),
-    ) && o.join(out.file_name().unwrap_or_default()).starts_with(&a)
+    if let (Some(a), Some(o)) = (real_path(&archive), real_path(&out))
+        && o.starts_with(&a)
     {
         return Err(Error::Invalid(format!(
             "{}: the output lies inside the archive {}, which robocal never writes",
