@@ -34,13 +34,7 @@ pub fn sessions(archive: &Path) -> Result<Vec<Found>> {
 
 fn walk(archive: &Path, dir: &Path, out: &mut Vec<Found>) -> Result<()> {
     if dir.join("session.yaml").is_file() {
-        let rel = dir
-            .strip_prefix(archive)
-            .unwrap_or(dir)
-            .components()
-            .map(|c| c.as_os_str().to_string_lossy().into_owned())
-            .collect::<Vec<_>>()
-            .join("/");
+        let rel = relative(archive, dir);
         out.push(Found {
             dir: dir.to_path_buf(),
             rel: if rel.is_empty() { ".".into() } else { rel },
@@ -61,6 +55,16 @@ fn walk(archive: &Path, dir: &Path, out: &mut Vec<Found>) -> Result<()> {
         walk(archive, &e, out)?;
     }
     Ok(())
+}
+
+/// `path` relative to `root`, `/`-separated whatever the platform: a stable name.
+pub fn relative(root: &Path, path: &Path) -> String {
+    path.strip_prefix(root)
+        .unwrap_or(path)
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect::<Vec<_>>()
+        .join("/")
 }
 
 /// One shard of n: `index` in `0..count`.

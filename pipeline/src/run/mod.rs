@@ -17,7 +17,6 @@ use std::collections::BTreeMap;
 use std::io::IsTerminal;
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
 use std::time::{Instant, SystemTime};
 
 use rayon::prelude::*;
@@ -223,14 +222,12 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
         );
         b
     });
-    let tally = Mutex::new(());
     let results: Vec<Done> = pool.install(|| {
         selected
             .par_iter()
             .map(|(f, id)| {
                 let t0 = Instant::now();
                 let done = process(&ctx, f, id);
-                let _g = tally.lock();
                 match &bar {
                     Some(b) => {
                         b.set_message(id.clone());

@@ -125,14 +125,7 @@ fn collect(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
                 collect(root, &path, out)?;
             }
         } else if ty.is_file() || (ty.is_symlink() && path.is_file()) {
-            let rel = path
-                .strip_prefix(root)
-                .unwrap_or(&path)
-                .components()
-                .map(|c| c.as_os_str().to_string_lossy().into_owned())
-                .collect::<Vec<_>>()
-                .join("/");
-            out.push(rel);
+            out.push(super::discover::relative(root, &path));
         }
     }
     Ok(())
