@@ -1,5 +1,6 @@
-//! The calibration stages in their natural order, for one session — what `robocal calibrate`
-//! runs until the YAML DAG of the pipeline takes over:
+//! The calibration stages in their natural order, for one session: what `robocal calibrate` and
+//! `robocal evaluate` run. It calls the same node functions that `configs/nightly.yaml` wires
+//! as a DAG (`robocal run`), so the two give the same calibration:
 //!
 //! `decode` → `circles` (and `stripe`) per pose → `intrinsics` → `extrinsics` → `laser_plane`
 //! (with stripe images) → `handeye` (robot sessions) → `joint_refine` → `cloud` → `sphere_fit`

@@ -1,10 +1,12 @@
 //! The stage plugin interface.
 //!
-//! A stage is a unit type implementing [`Stage`]: a kind name (what the YAML pipeline calls it),
-//! a params struct (serde, unknown fields refused, every field defaulted), a typed input and a
-//! typed output. Stages do not know each other; the order they run in is the caller's
-//! ([`crate::calibrate`] runs them in their natural order; the pipeline's DAG will wire them by
-//! their ports). Every stage is listed once, in [`crate::registry`].
+//! A stage has two faces. Its typed, per-unit API is a unit type implementing [`Stage`]: a kind
+//! name (what the YAML pipeline calls it), a params struct (serde, unknown fields refused, every
+//! field defaulted), a typed input and a typed output. Its DAG face is its [`KindInfo`]:
+//! session-level ports ([`crate::flow`]), the params check and schema, and the node function the
+//! pipeline runs. Stages do not know each other; the order they run in is the caller's
+//! ([`crate::calibrate`] composes the node functions in their natural order; the pipeline's DAG
+//! wires them by their ports). Every stage kind is listed once, in [`crate::registry`].
 
 use crate::Result;
 
