@@ -89,6 +89,21 @@ pub fn schema(columns: &[Column]) -> Schema {
     )
 }
 
+/// Appends every cell of a column of one scalar variant to an Arrow builder (`None`: null),
+/// or returns the column's type-mismatch error.
+macro_rules! scalars {
+    ($cells:expr, $mismatch:expr, $builder:expr, $variant:ident, |$v:ident| $value:expr) => {{
+        let mut b = $builder;
+        for cell in $cells {
+            match cell {
+                Some(Cell::$variant($v)) => b.append_option($value),
+                _ => return Err($mismatch()),
+            }
+        }
+        b
+    }};
+}
+
 /// Builds the record batch of `rows` (each in the order of `columns`).
 pub fn batch(columns: &[Column], rows: &[Vec<Cell>]) -> Result<RecordBatch> {
     let bad = |m: String| Error::Invalid(format!("table rows: {m}"));
@@ -97,56 +112,50 @@ pub fn batch(columns: &[Column], rows: &[Vec<Cell>]) -> Result<RecordBatch> {
         let cells = rows.iter().map(|r| r.get(j));
         let mismatch = || bad(format!("column `{}` has a value of another type", c.name));
         let array: ArrayRef = match c.kind {
-            Kind::F64 => {
-                let mut b = Float64Builder::with_capacity(rows.len());
-                for cell in cells {
-                    match cell {
-                        Some(Cell::F64(v)) => b.append_option(v.filter(|x| x.is_finite())),
-                        _ => return Err(mismatch()),
-                    }
-                }
-                Arc::new(b.finish())
-            }
-            Kind::I64 => {
-                let mut b = Int64Builder::with_capacity(rows.len());
-                for cell in cells {
-                    match cell {
-                        Some(Cell::I64(v)) => b.append_option(*v),
-                        _ => return Err(mismatch()),
-                    }
-                }
-                Arc::new(b.finish())
-            }
-            Kind::Bool => {
-                let mut b = BooleanBuilder::with_capacity(rows.len());
-                for cell in cells {
-                    match cell {
-                        Some(Cell::Bool(v)) => b.append_option(*v),
-                        _ => return Err(mismatch()),
-                    }
-                }
-                Arc::new(b.finish())
-            }
-            Kind::Str => {
-                let mut b = StringBuilder::new();
-                for cell in cells {
-                    match cell {
-                        Some(Cell::Str(v)) => b.append_option(v.as_deref()),
-                        _ => return Err(mismatch()),
-                    }
-                }
-                Arc::new(b.finish())
-            }
-            Kind::Timestamp => {
-                let mut b = TimestampMicrosecondBuilder::with_capacity(rows.len());
-                for cell in cells {
-                    match cell {
-                        Some(Cell::Timestamp(v)) => b.append_option(*v),
-                        _ => return Err(mismatch()),
-                    }
-                }
-                Arc::new(b.finish().with_timezone("UTC"))
-            }
+            Kind::F64 => Arc::new(
+                scalars!(
+                    cells,
+                    mismatch,
+                    Float64Builder::with_capacity(rows.len()),
+                    F64,
+                    |v| v.filter(|x| x.is_finite())
+                )
+                .finish(),
+            ),
+            Kind::I64 => Arc::new(
+                scalars!(
+                    cells,
+                    mismatch,
+                    Int64Builder::with_capacity(rows.len()),
+                    I64,
+                    |v| *v
+                )
+                .finish(),
+            ),
+            Kind::Bool => Arc::new(
+                scalars!(
+                    cells,
+                    mismatch,
+                    BooleanBuilder::with_capacity(rows.len()),
+                    Bool,
+                    |v| *v
+                )
+                .finish(),
+            ),
+            Kind::Str => Arc::new(
+                scalars!(cells, mismatch, StringBuilder::new(), Str, |v| v.as_deref()).finish(),
+            ),
+            Kind::Timestamp => Arc::new(
+                scalars!(
+                    cells,
+                    mismatch,
+                    TimestampMicrosecondBuilder::with_capacity(rows.len()),
+                    Timestamp,
+                    |v| *v
+                )
+                .finish()
+                .with_timezone("UTC"),
+            ),
             Kind::StrList => {
                 let mut b = ListBuilder::new(StringBuilder::new());
                 for cell in cells {
@@ -253,5 +262,123 @@ fn atomic(path: &Path, fill: impl FnOnce(&mut File, &Path) -> Result<()>) -> Res
 fn sync_dir(dir: &Path) {
     if let Ok(d) = File::open(dir) {
         let _ = d.sync_all();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use arrow::array::{Array, Float64Array, StringArray, TimestampMicrosecondArray};
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+
+    const COLUMNS: &[Column] = &[
+        Column {
+            name: "x_mm",
+            kind: Kind::F64,
+            nullable: true,
+        },
+        Column {
+            name: "n",
+            kind: Kind::I64,
+            nullable: true,
+        },
+        Column {
+            name: "ok",
+            kind: Kind::Bool,
+            nullable: true,
+        },
+        Column {
+            name: "id",
+            kind: Kind::Str,
+            nullable: true,
+        },
+        Column {
+            name: "at",
+            kind: Kind::Timestamp,
+            nullable: true,
+        },
+        Column {
+            name: "notes",
+            kind: Kind::StrList,
+            nullable: false,
+        },
+        Column {
+            name: "times",
+            kind: Kind::StageTimes,
+            nullable: false,
+        },
+    ];
+
+    #[test]
+    fn rows_round_trip_through_a_file_and_bad_cells_are_refused() {
+        let rows = vec![
+            vec![
+                Cell::F64(Some(1.5)),
+                Cell::I64(Some(7)),
+                Cell::Bool(Some(true)),
+                Cell::Str(Some("a".into())),
+                Cell::Timestamp(Some(1_700_000_000_000_000)),
+                Cell::StrList(vec!["w".into()]),
+                Cell::StageTimes(vec![("detect".into(), 0.25)]),
+            ],
+            vec![
+                // Not finite: stored as null, never as NaN.
+                Cell::F64(Some(f64::NAN)),
+                Cell::I64(None),
+                Cell::Bool(None),
+                Cell::Str(None),
+                Cell::Timestamp(None),
+                Cell::StrList(Vec::new()),
+                Cell::StageTimes(Vec::new()),
+            ],
+        ];
+        let b = batch(COLUMNS, &rows).expect("batch");
+        let dir = tempfile::tempdir().expect("tmp");
+        let path = dir.path().join("t/date=2026-01-01/part-x.parquet");
+        write(&path, &b, &[("robocal.table", "t".into())]).expect("write");
+        let names: Vec<String> = std::fs::read_dir(path.parent().expect("dir"))
+            .expect("list")
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, ["part-x.parquet"], "no temporary left");
+        let file = File::open(&path).expect("open");
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file).expect("parquet");
+        let meta = reader
+            .metadata()
+            .file_metadata()
+            .key_value_metadata()
+            .cloned();
+        assert!(meta.is_some_and(|m| m.iter().any(|k| k.key == "robocal.table")));
+        let back = reader
+            .build()
+            .expect("reader")
+            .next()
+            .expect("a batch")
+            .expect("ok");
+        assert_eq!(back.num_rows(), 2);
+        let x = back
+            .column(0)
+            .as_any()
+            .downcast_ref::<Float64Array>()
+            .expect("f64");
+        assert_eq!((x.value(0), x.is_null(1)), (1.5, true));
+        let id = back
+            .column(3)
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .expect("str");
+        assert_eq!((id.value(0), id.is_null(1)), ("a", true));
+        let at = back
+            .column(4)
+            .as_any()
+            .downcast_ref::<TimestampMicrosecondArray>()
+            .expect("ts");
+        assert_eq!(at.value(0), 1_700_000_000_000_000);
+        // A cell of another type than its column: an error, not a wrong file.
+        let mut bad = rows.clone();
+        bad[0][1] = Cell::F64(Some(1.0));
+        let e = batch(COLUMNS, &bad).expect_err("mismatch").to_string();
+        assert!(e.contains("column `n`"), "{e}");
     }
 }
