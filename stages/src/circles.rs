@@ -645,11 +645,7 @@ pub fn detect_views(
         warnings: Vec::new(),
     };
     for (pose, circles, warnings) in detected {
-        for w in warnings {
-            if !out.warnings.contains(&w) {
-                out.warnings.push(w);
-            }
-        }
+        crate::flow::add_warnings(&mut out.warnings, warnings);
         let mut r = crate::calibrate::PoseResult {
             pose,
             rejected: None,

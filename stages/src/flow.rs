@@ -63,6 +63,15 @@ impl Images {
     }
 }
 
+/// Adds warnings to a list, each once (the same JPEG warning comes from every image).
+pub fn add_warnings(list: &mut Vec<String>, new: impl IntoIterator<Item = String>) {
+    for w in new {
+        if !list.contains(&w) {
+            list.push(w);
+        }
+    }
+}
+
 /// The board views of a session: what `circles` identified, per pose.
 #[derive(Debug, Clone)]
 pub struct Views {

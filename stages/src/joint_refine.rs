@@ -613,11 +613,7 @@ pub fn calibration(
     let views = &s.views.views;
     let mut warnings = s.views.warnings.clone();
     if let Some(st) = s.stripes {
-        for w in &st.warnings {
-            if !warnings.contains(w) {
-                warnings.push(w.clone());
-            }
-        }
+        crate::flow::add_warnings(&mut warnings, st.warnings.iter().cloned());
     }
     // The plane's kept stripe centres are what the joint model sees.
     let stripes: Vec<Vec<Vector2<f64>>> = match s.plane {

@@ -612,11 +612,7 @@ pub fn measure_images(
         .collect::<crate::Result<_>>()?;
     let mut out = crate::flow::StripeCentres::default();
     for (index, centres, warnings) in per_image {
-        for w in warnings {
-            if !out.warnings.contains(&w) {
-                out.warnings.push(w);
-            }
-        }
+        crate::flow::add_warnings(&mut out.warnings, warnings);
         out.by_index.insert(index, centres);
     }
     Ok(out)
