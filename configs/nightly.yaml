@@ -66,3 +66,18 @@ parallelism:
   threads: 0          # 0: one per core
 incremental:
   skip_unchanged: true
+
+# Drift: `robocal drift configs/nightly.yaml` (and after every whole-archive `robocal run`)
+# compares each night with the first five of its station and sensor, looks for steps and
+# trends, and checks these tolerances (docs/drift.md).
+drift:
+  after_run: true
+  baseline: {nights: 5}
+  step: {window: 5, min_nights: 3, threshold: 6}
+  trend: {min_nights: 10, threshold_z: 4}
+  tolerances:
+    plane_normal_angle_deg: 0.02     # the laser plane has tilted by more than 0.02°
+    x_translation_distance_mm: 0.05  # the sensor has moved on the flange by more than 0.05 mm
+    x_rotation_angle_deg: 0.02
+    ps_mm: 0.02                      # the reference ball's diameter is off by more than 0.02 mm
+  plots: true

@@ -126,7 +126,7 @@ fn each_validation_error_class_has_its_message() {
     assert_eq!(
         e,
         [
-            "4:1: unknown key `paralelism`; expected one of `format`, `archive`, `out`, `stages`, `tables`, `parallelism`, `incremental`",
+            "4:1: unknown key `paralelism`; expected one of `format`, `archive`, `out`, `stages`, `tables`, `parallelism`, `incremental`, `drift`",
             "6:65: unknown key `stages[0].param`; expected one of `id`, `kind`, `inputs`, `params`",
         ]
     );

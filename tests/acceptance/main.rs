@@ -3,6 +3,7 @@
 mod calibration;
 mod cli;
 mod configs;
+mod drift;
 mod pipeline;
 mod shared_data;
 
@@ -12,8 +13,15 @@ use clap::Parser;
 
 /// Runs `robocal ARGS…` in-process, as the binary would, and returns its exit code.
 pub fn robocal(args: &[&str]) -> ExitCode {
+    robocal::cli::drift::set_binary(drift_binary());
     let cli =
         robocal::cli::Cli::try_parse_from(std::iter::once("robocal").chain(args.iter().copied()))
             .unwrap_or_else(|e| panic!("bad arguments {args:?}: {e}"));
     robocal::cli::run(cli).unwrap_or_else(|e| panic!("robocal {args:?} failed: {e:#}"))
+}
+
+/// The drift analysis binary under test (built from drift/src/main.rs): what `robocal drift`
+/// and `robocal run`'s after-run step execute.
+pub fn drift_binary() -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_BIN_EXE_robocal-drift-under-test"))
 }

@@ -47,6 +47,19 @@ fn nightly() -> PathBuf {
     repo_root().join("configs/nightly.yaml")
 }
 
+/// nightly.yaml without the drift analysis after the run (for the runs a test kills: an
+/// orphaned analysis would outlive its killed parent).
+fn nightly_without_drift(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(nightly()).expect("nightly.yaml");
+    assert!(
+        text.contains("after_run: true"),
+        "nightly.yaml runs drift after the run"
+    );
+    let f = dir.join("nightly-no-drift.yaml");
+    std::fs::write(&f, text.replace("after_run: true", "after_run: false")).expect("write");
+    f
+}
+
 fn frame(out: &Path, table: &str) -> DataFrame {
     let dir = out.join(table);
     LazyFrame::scan_parquet(
@@ -150,6 +163,23 @@ fn nightly_over_thirty_nights_then_incremental_reruns() {
         !out.join("failures").exists(),
         "no failures on a good archive"
     );
+    // The run ended with the drift analysis (nightly.yaml's `drift.after_run`). Nothing drifts
+    // in this archive (only pixel noise differs from night to night): no alert at all.
+    let drift = frame(&out, "drift");
+    let parameters = robocal::tables::parameters::PARAMETERS.len();
+    assert_eq!(
+        drift.height(),
+        NIGHTS * parameters,
+        "a row per night and parameter"
+    );
+    let alerts = frame(&out, "alerts");
+    assert_eq!(
+        alerts.height(),
+        0,
+        "noise only, yet alerts: {:?}",
+        crate::drift::strings(&alerts, "detail")
+    );
+    assert!(out.join("drift/plots/cell-9/dashboard.png").is_file());
 
     // A rerun with nothing new processes nothing and changes no table file.
     let tables = table_files(&out);
@@ -272,14 +302,11 @@ fn binary() -> PathBuf {
 #[test]
 fn sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_tables() {
     let few = "cell-9-2026-10-2?T*";
+    let configs = tempfile::tempdir().expect("tmp");
+    let config = nightly_without_drift(configs.path());
     let reference = tempfile::tempdir().expect("tmp");
     assert_eq!(
-        run_in_process(
-            &nightly(),
-            archive(),
-            reference.path(),
-            &["--sessions", few]
-        ),
+        run_in_process(&config, archive(), reference.path(), &["--sessions", few]),
         ExitCode::SUCCESS
     );
     let want = table_files(reference.path());
@@ -287,7 +314,7 @@ fn sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_tables() {
     let out = tempfile::tempdir().expect("tmp");
     let args = |c: &mut Command| {
         c.arg("run")
-            .arg(nightly())
+            .arg(&config)
             .arg("--archive")
             .arg(archive())
             .arg("--out")

@@ -76,6 +76,16 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     println!(
         "  python3 -c \"import polars as pl; print(pl.read_parquet('{out}/calibrations/').select('date', 'fu_px', 'fu_px_sd', 'x_tx_mm', 'plane_d_mm').sort('date'))\""
     );
+    println!("drift over the nights: baseline, steps, trends, tolerances, plots (docs/drift.md):");
+    let config = Path::new("configs/nightly.yaml");
+    match (super::drift::binary(), config.is_file()) {
+        (Some(_), true) => {
+            super::drift::spawn(config, Some(&a.out), false, false)?;
+        }
+        _ => println!(
+            "  cargo run --release -p robocal-drift -- configs/nightly.yaml --out {out}   (then see {out}/drift/plots/)"
+        ),
+    }
     Ok(if s.failed == 0 {
         ExitCode::SUCCESS
     } else {

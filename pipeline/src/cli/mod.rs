@@ -3,6 +3,7 @@
 mod calibrate;
 mod check;
 mod demo;
+pub mod drift;
 mod evaluate;
 mod explain;
 mod run;
@@ -43,6 +44,9 @@ pub enum Command {
     Validate(validate::Args),
     /// Print a configuration's resolved stage graph (text, or Graphviz with --dot).
     Explain(explain::Args),
+    /// Analyse the tables for drift: baseline, steps, trends, tolerances; `drift` and `alerts`
+    /// tables and plots (runs the `robocal-drift` binary).
+    Drift(drift::Args),
     /// Print the JSON Schema of pipeline configurations (for editor completion).
     Schema(schema::Args),
 }
@@ -58,5 +62,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Validate(a) => validate::run(a),
         Command::Explain(a) => explain::run(a),
         Command::Schema(a) => schema::run(a),
+        Command::Drift(a) => drift::run(a),
     }
 }

@@ -1,6 +1,8 @@
 //! `robocal run CONFIG`: the nightly pipeline over the archive. Exit 0 when every session
-//! succeeded (or was unchanged), 1 when some failed, 2 when the run could not proceed, 78 when
-//! the config is invalid.
+//! succeeded (or was unchanged), 1 when some failed, 2 when the run could not proceed, 3 when
+//! the sessions succeeded but the drift analysis after them failed, 78 when the config is
+//! invalid. With `drift.after_run` in the config, a whole-archive run ends with
+//! `robocal drift` over the tables it wrote (a shard's run does not: run it once all are done).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -113,9 +115,33 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         "tables: {}/{{calibrations,poses,spheres,failures,runs}}",
         s.out.display()
     );
-    Ok(if s.failed > 0 {
+    let code = if s.failed > 0 {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
-    })
+    };
+    if shard.is_none() && loaded.config.drift.as_ref().is_some_and(|d| d.after_run) {
+        let drift_ok = match super::drift::spawn(&a.config, Some(&s.out), false, false) {
+            Ok(Some(status)) if status.success() => true,
+            Ok(Some(status)) => {
+                eprintln!("robocal: error: the drift analysis after the run failed ({status})");
+                false
+            }
+            Ok(None) => {
+                eprintln!(
+                    "robocal: error: the config asks for drift analysis after the run: {}",
+                    super::drift::missing()
+                );
+                false
+            }
+            Err(e) => {
+                eprintln!("robocal: error: {e:#}");
+                false
+            }
+        };
+        if !drift_ok && s.failed == 0 {
+            return Ok(ExitCode::from(3));
+        }
+    }
+    Ok(code)
 }

@@ -16,6 +16,7 @@
 //! Loading collects every problem at once, each with its line and column ([`load`]); the
 //! graph itself is checked by [`crate::dag::plan`].
 
+pub mod drift;
 pub mod yaml;
 
 use std::collections::BTreeMap;
@@ -50,6 +51,10 @@ pub struct Config<N = NodeSpec> {
     pub parallelism: Parallelism,
     #[serde(default)]
     pub incremental: Incremental,
+    /// Drift analysis over the tables (`robocal drift`); absent: not run after `robocal run`,
+    /// and `robocal drift` uses the defaults.
+    #[serde(default)]
+    pub drift: Option<drift::Drift>,
 }
 
 /// One node of the stage graph.
@@ -133,6 +138,16 @@ impl Loaded {
         Diagnostic::at(&self.file, n.line, n.column, message)
     }
 
+    /// The output root, `out:` taken from the config's directory.
+    pub fn out_dir(&self) -> PathBuf {
+        let out = &self.config.out;
+        if out.is_absolute() {
+            out.clone()
+        } else {
+            self.base_dir().join(out)
+        }
+    }
+
     /// Where relative paths of the config are taken from.
     pub fn base_dir(&self) -> PathBuf {
         self.file
@@ -203,6 +218,9 @@ pub fn load_text(
             format!("`format` must be `{FORMAT}`, found `{}`", c.format),
         ));
     }
+    if let Some(d) = top.as_ref().and_then(|c| c.drift.as_ref()) {
+        diags.extend(drift::check(d, &root, file));
+    }
     match top {
         Some(c) if diags.is_empty() => Ok(Loaded {
             file: file.to_path_buf(),
@@ -214,6 +232,7 @@ pub fn load_text(
                 tables: c.tables,
                 parallelism: c.parallelism,
                 incremental: c.incremental,
+                drift: c.drift,
             },
             root,
         }),
@@ -343,12 +362,51 @@ mod tests {
         assert_eq!(
             e,
             vec![
-                "4:1: unknown key `extra`; expected one of `format`, `archive`, `out`, `stages`, `tables`, `parallelism`, `incremental`",
+                "4:1: unknown key `extra`; expected one of `format`, `archive`, `out`, `stages`, `tables`, `parallelism`, `incremental`, `drift`",
                 "6:27: unknown key `stages[0].parms`; expected one of `id`, `kind`, `inputs`, `params`",
                 "8:5: unknown key `stages[1].colour`; expected one of `id`, `kind`, `inputs`, `params`",
                 "10:5: unknown key `stages[1].shade`; expected one of `id`, `kind`, `inputs`, `params`",
                 "9:11: `stages[1].kind`: invalid type: integer `3`, expected a string",
             ]
+        );
+    }
+
+    #[test]
+    fn drift_section_problems_at_their_place() {
+        let e = load_text(
+            "format: robocal-pipeline/1\narchive: a\nout: o\nstages: []\ndrift:\n  tolerances:\n    plane_tilt_deg: 0.02\n    ps_mm: -1\n  parameters: [fu_px, focal]\n  step: {window: 2, min_nights: 3}\n  sigma: 3\n",
+        )
+        .expect_err("invalid");
+        assert_eq!(e.len(), 5, "{e:?}");
+        assert!(
+            e[0].starts_with("11:3: unknown key `drift.sigma`; expected one of `after_run`"),
+            "{e:?}"
+        );
+        assert!(
+            e[1].starts_with("7:5: unknown parameter `plane_tilt_deg` in `drift.tolerances`; known: fu_px, fv_px,"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e[2],
+            "8:12: `drift.tolerances.ps_mm` must be a positive number, found -1"
+        );
+        assert!(
+            e[3].starts_with("9:23: unknown parameter `focal` in `drift.parameters`"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e[4],
+            "10:9: `drift.step` needs 2 <= min_nights <= window, found min_nights 3 and window 2"
+        );
+        let ok = load_text(
+            "format: robocal-pipeline/1\narchive: a\nout: o\nstages: []\ndrift: {tolerances: {x_translation_distance_mm: 0.05}}\n",
+        )
+        .expect("valid");
+        let d = ok.config.drift.expect("drift");
+        assert!(d.after_run && d.plots);
+        assert_eq!(
+            (d.baseline.nights, d.step.window, d.coverage_factor),
+            (5, 5, 2.0)
         );
     }
 

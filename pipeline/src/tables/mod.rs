@@ -7,6 +7,7 @@
 //! column names (`_mm`, `_rad`, `_px`); `_sd` columns are one standard deviation.
 //! docs/tables.md documents every column.
 
+pub mod parameters;
 pub mod parquet;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};

@@ -1,0 +1,532 @@
+//! One station and sensor's parameters, night by night: the series (with the derived
+//! parameters), the baseline, deviations, and the events: steps, trends, tolerance crossings.
+
+use nalgebra::{Rotation3, Vector3};
+use robocal::config::drift::Drift;
+use robocal::tables::parameters::{
+    self, Nominal, PARAMETERS, PLANE_NORMAL_ANGLE_DEG, Parameter, Source, X_ROTATION_ANGLE_DEG,
+    X_TRANSLATION_DISTANCE_MM, Z_ROTATION_ANGLE_DEG, Z_TRANSLATION_DISTANCE_MM,
+};
+
+use crate::detect::{self, Step, StepSpec, Trend, median};
+use crate::tables::Group;
+
+/// What kind of event an alert is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Kind {
+    Step,
+    Trend,
+    Tolerance,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Step => "step",
+            Kind::Trend => "trend",
+            Kind::Tolerance => "tolerance",
+        }
+    }
+}
+
+/// One event.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Alert {
+    pub kind: Kind,
+    pub parameter: &'static str,
+    /// The night it first shows (index into the group's nights).
+    pub night: usize,
+    /// Step: the level change; trend: the slope per day; tolerance: the largest deviation of
+    /// the excursion. In `unit`.
+    pub magnitude: f64,
+    pub unit: String,
+    pub detail: String,
+}
+
+/// One parameter over the nights of a station and sensor.
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub parameter: &'static Parameter,
+    /// Indices of the group's nights that have a value.
+    pub nights: Vec<usize>,
+    /// Days since the group's first night.
+    pub t_days: Vec<f64>,
+    pub value: Vec<f64>,
+    pub sd: Vec<Option<f64>>,
+    pub baseline: f64,
+    /// From the baseline, or from zero (`Nominal::Zero`): what the tolerance applies to.
+    pub deviation: Vec<f64>,
+    /// The noise scale the detectors used (parameter unit).
+    pub sigma: f64,
+    pub steps: Vec<Step>,
+    pub trend: Option<Trend>,
+    pub tolerance: Option<f64>,
+    /// Night by night: beyond the tolerance by more than the decision rule's guard band.
+    pub out_of_tolerance: Vec<bool>,
+    pub alerts: Vec<Alert>,
+}
+
+impl Series {
+    /// The value a deviation is measured from (baseline or zero).
+    pub fn nominal(&self) -> f64 {
+        match self.parameter.nominal {
+            Nominal::Baseline => self.baseline,
+            Nominal::Zero => 0.0,
+        }
+    }
+}
+
+/// The result for one station and sensor.
+#[derive(Debug, Clone)]
+pub struct Analysis {
+    pub group: Group,
+    /// The nights the baseline is taken from, and how it was chosen.
+    pub baseline_nights: Vec<usize>,
+    pub baseline_note: String,
+    pub series: Vec<Series>,
+}
+
+impl Analysis {
+    pub fn alerts(&self) -> impl Iterator<Item = (&Series, &Alert)> {
+        self.series
+            .iter()
+            .flat_map(|s| s.alerts.iter().map(move |a| (s, a)))
+    }
+}
+
+fn days(g: &Group, i: usize) -> f64 {
+    let t0 = g.nights.first().map_or(0, |n| n.recorded_at_us);
+    (g.nights[i].recorded_at_us - t0) as f64 / 86_400e6
+}
+
+fn vec3(g: &Group, names: [&str; 3]) -> Vec<Option<Vector3<f64>>> {
+    let [a, b, c] = names.map(|n| g.column(n));
+    (0..g.nights.len())
+        .map(|i| match (a[i], b[i], c[i]) {
+            (Some(x), Some(y), Some(z)) => Some(Vector3::new(x, y, z)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The component-wise median of `v` over the baseline nights.
+fn baseline_vec(v: &[Option<Vector3<f64>>], base: &[usize]) -> Option<Vector3<f64>> {
+    let pts: Vec<Vector3<f64>> = base.iter().filter_map(|&i| v[i]).collect();
+    if pts.is_empty() {
+        return None;
+    }
+    let m = |k: usize| median(&mut pts.iter().map(|p| p[k]).collect::<Vec<_>>());
+    Some(Vector3::new(m(0), m(1), m(2)))
+}
+
+/// The sd of |Δ| from the components' sds (along Δ; their RMS when Δ is zero).
+fn norm_sd(delta: &Vector3<f64>, sd: [Option<f64>; 3]) -> Option<f64> {
+    let s = [sd[0]?, sd[1]?, sd[2]?];
+    let n = delta.norm();
+    Some(if n > 0.0 {
+        ((0..3).map(|k| (delta[k] / n * s[k]).powi(2)).sum::<f64>()).sqrt()
+    } else {
+        ((s[0] * s[0] + s[1] * s[1] + s[2] * s[2]) / 3.0).sqrt()
+    })
+}
+
+/// A derived parameter's values and sds, night by night.
+fn derived(g: &Group, name: &str, base: &[usize]) -> Vec<Option<(f64, Option<f64>)>> {
+    let n = g.nights.len();
+    let none = vec![None; n];
+    match name {
+        PLANE_NORMAL_ANGLE_DEG => {
+            let normals = vec3(g, ["plane_nx", "plane_ny", "plane_nz"]);
+            let tilt_sd = g.column("plane_tilt_sd_rad");
+            let Some(b) = baseline_vec(&normals, base).and_then(|b| b.try_normalize(0.0)) else {
+                return none;
+            };
+            (0..n)
+                .map(|i| {
+                    let v = normals[i]?.try_normalize(0.0)?;
+                    // A plane's normal has no sign of its own: the angle between the planes.
+                    let angle = v.dot(&b).abs().min(1.0).acos().to_degrees();
+                    Some((angle, tilt_sd[i].map(f64::to_degrees)))
+                })
+                .collect()
+        }
+        X_TRANSLATION_DISTANCE_MM | Z_TRANSLATION_DISTANCE_MM => {
+            let p = if name == X_TRANSLATION_DISTANCE_MM {
+                "x"
+            } else {
+                "z"
+            };
+            let names = ["tx", "ty", "tz"].map(|c| format!("{p}_{c}_mm"));
+            let t = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
+            let sds: Vec<Vec<Option<f64>>> =
+                names.iter().map(|c| g.column(&format!("{c}_sd"))).collect();
+            let Some(b) = baseline_vec(&t, base) else {
+                return none;
+            };
+            (0..n)
+                .map(|i| {
+                    let d = t[i]? - b;
+                    Some((d.norm(), norm_sd(&d, [sds[0][i], sds[1][i], sds[2][i]])))
+                })
+                .collect()
+        }
+        X_ROTATION_ANGLE_DEG | Z_ROTATION_ANGLE_DEG => {
+            let p = if name == X_ROTATION_ANGLE_DEG {
+                "x"
+            } else {
+                "z"
+            };
+            let names = ["rx", "ry", "rz"].map(|c| format!("{p}_{c}_rad"));
+            let r = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
+            let sds: Vec<Vec<Option<f64>>> =
+                names.iter().map(|c| g.column(&format!("{c}_sd"))).collect();
+            let Some(b) = baseline_vec(&r, base) else {
+                return none;
+            };
+            let rb = Rotation3::new(b);
+            (0..n)
+                .map(|i| {
+                    let ri = Rotation3::new(r[i]?);
+                    let rel = rb.inverse() * ri;
+                    let axis = rel.scaled_axis();
+                    let sd = norm_sd(&axis, [sds[0][i], sds[1][i], sds[2][i]]);
+                    Some((rel.angle().to_degrees(), sd.map(f64::to_degrees)))
+                })
+                .collect()
+        }
+        _ => none,
+    }
+}
+
+/// The nights the baseline is taken from: the pinned session, or the first `nights` nights.
+fn baseline_nights(g: &Group, cfg: &Drift) -> (Vec<usize>, String) {
+    if let Some(id) = &cfg.baseline.session
+        && let Some(i) = g.nights.iter().position(|n| &n.session_id == id)
+    {
+        return (vec![i], format!("session {id} ({})", g.nights[i].date));
+    }
+    let k = cfg.baseline.nights.max(1).min(g.nights.len());
+    let note = match (
+        &cfg.baseline.session,
+        g.nights.first(),
+        g.nights.get(k.wrapping_sub(1)),
+    ) {
+        (Some(id), Some(a), Some(b)) => format!(
+            "median of the first {k} nights ({} to {}): the pinned session {id} is not one of this station's",
+            a.date, b.date
+        ),
+        (None, Some(a), Some(b)) => {
+            format!("median of the first {k} nights ({} to {})", a.date, b.date)
+        }
+        _ => "no nights".into(),
+    };
+    ((0..k).collect(), note)
+}
+
+fn fmt(v: f64) -> String {
+    if v == 0.0 {
+        return "0".into();
+    }
+    let a = v.abs();
+    if !(1e-3..1e5).contains(&a) {
+        format!("{v:.3e}")
+    } else {
+        let digits = (4 - a.log10().floor() as i32).clamp(0, 6) as usize;
+        format!("{v:.digits$}")
+    }
+}
+
+/// Rotation vectors of angle near π flip between `θ·a` and `(θ − 2π)·a` from night to night
+/// (both are the same rotation). Each night's X and Z rotation vector is replaced by the one of
+/// the two nearest the first night's, then nearest the baseline's median.
+fn unwrap_rotation_vectors(g: &mut Group, base: &[usize]) {
+    use std::f64::consts::TAU;
+    for p in ["x", "z"] {
+        let names = ["rx", "ry", "rz"].map(|c| format!("{p}_{c}_rad"));
+        let mut r = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
+        let nearest = |v: Vector3<f64>, to: Vector3<f64>| {
+            let n = v.norm();
+            if n == 0.0 {
+                return v;
+            }
+            let alt = v - v * (TAU / n);
+            if (alt - to).norm() < (v - to).norm() {
+                alt
+            } else {
+                v
+            }
+        };
+        let Some(first) = r.iter().flatten().next().copied() else {
+            continue;
+        };
+        for v in r.iter_mut().flatten() {
+            *v = nearest(*v, first);
+        }
+        if let Some(b) = baseline_vec(&r, base) {
+            for v in r.iter_mut().flatten() {
+                *v = nearest(*v, b);
+            }
+        }
+        for (k, name) in names.iter().enumerate() {
+            if let Some(col) = g.columns.get_mut(name.as_str()) {
+                for (c, v) in col.iter_mut().zip(&r) {
+                    if let Some(v) = v {
+                        *c = Some(v[k]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Analyses every selected parameter of one station and sensor.
+pub fn analyse(mut group: Group, cfg: &Drift) -> Analysis {
+    let (base, baseline_note) = baseline_nights(&group, cfg);
+    unwrap_rotation_vectors(&mut group, &base);
+    let selected: Vec<&'static Parameter> = match &cfg.parameters {
+        Some(list) => list
+            .iter()
+            .filter_map(|n| parameters::parameter(n))
+            .collect(),
+        None => PARAMETERS.iter().collect(),
+    };
+    let mut series = Vec::new();
+    for p in selected {
+        let raw: Vec<Option<(f64, Option<f64>)>> = match p.source {
+            Source::Column { column, sd, .. } => {
+                let (v, s) = (group.column(column), group.column(sd));
+                v.iter().zip(&s).map(|(v, s)| v.map(|v| (v, *s))).collect()
+            }
+            Source::Derived => derived(&group, p.name, &base),
+        };
+        if let Some(s) = one(&group, p, &raw, &base, cfg) {
+            series.push(s);
+        }
+    }
+    Analysis {
+        group,
+        baseline_nights: base,
+        baseline_note,
+        series,
+    }
+}
+
+fn one(
+    g: &Group,
+    p: &'static Parameter,
+    raw: &[Option<(f64, Option<f64>)>],
+    base: &[usize],
+    cfg: &Drift,
+) -> Option<Series> {
+    let nights: Vec<usize> = (0..raw.len())
+        .filter(|&i| raw[i].is_some_and(|(v, _)| v.is_finite()))
+        .collect();
+    if nights.is_empty() {
+        return None;
+    }
+    let value: Vec<f64> = nights.iter().filter_map(|&i| raw[i].map(|r| r.0)).collect();
+    let sd: Vec<Option<f64>> = nights
+        .iter()
+        .map(|&i| {
+            raw[i]
+                .and_then(|r| r.1)
+                .filter(|s| s.is_finite() && *s > 0.0)
+        })
+        .collect();
+    let t_days: Vec<f64> = nights.iter().map(|&i| days(g, i)).collect();
+    let mut b: Vec<f64> = nights
+        .iter()
+        .zip(&value)
+        .filter(|(i, _)| base.contains(i))
+        .map(|(_, v)| *v)
+        .collect();
+    let baseline = if b.is_empty() {
+        value[0]
+    } else {
+        median(&mut b)
+    };
+    let nominal = match p.nominal {
+        Nominal::Baseline => baseline,
+        Nominal::Zero => 0.0,
+    };
+    let deviation: Vec<f64> = value.iter().map(|v| v - nominal).collect();
+    let mut sds: Vec<f64> = sd.iter().flatten().copied().collect();
+    let reported = if sds.is_empty() {
+        0.0
+    } else {
+        median(&mut sds)
+    };
+    let sigma = detect::noise_scale(&value, reported);
+    let spec = StepSpec {
+        window: cfg.step.window,
+        min_nights: cfg.step.min_nights,
+        threshold: cfg.step.threshold,
+    };
+    let steps = detect::steps(&t_days, &value, sigma, spec);
+    let step_idx: Vec<usize> = steps.iter().map(|s| s.index).collect();
+    let trend = detect::trend(&t_days, &value, &step_idx);
+    let tolerance = cfg.tolerances.get(p.name).copied();
+    let unit = p.unit.to_string();
+    let date = |k: usize| g.nights[nights[k]].date.clone();
+    let mut alerts = Vec::new();
+    for s in &steps {
+        alerts.push(Alert {
+            kind: Kind::Step,
+            parameter: p.name,
+            night: nights[s.index],
+            magnitude: s.magnitude,
+            unit: unit.clone(),
+            detail: format!(
+                "level changed by {} {unit} ({:.1} standard errors; noise {} {unit}) from {} on",
+                fmt(s.magnitude),
+                s.z,
+                fmt(sigma),
+                date(s.index)
+            ),
+        });
+    }
+    if let Some(tr) = trend.filter(|_| value.len() >= cfg.trend.min_nights)
+        && tr.z.abs() >= cfg.trend.threshold_z
+    {
+        let first = first_significant(&t_days, &value, &step_idx, cfg, tr.z.signum());
+        let per_unit = format!("{unit}/day");
+        let mut detail = format!(
+            "{} {per_unit} over {} nights (Theil–Sen; Mann–Kendall z {:.1}{})",
+            fmt(tr.slope_per_day),
+            value.len(),
+            tr.z,
+            if step_idx.is_empty() {
+                String::new()
+            } else {
+                format!(", steps taken out: {}", steps.len())
+            }
+        );
+        if let (Some(tol), Some(last)) = (tolerance, t_days.last()) {
+            // The fitted line of the last segment, from the nominal.
+            let seg_start = step_idx.last().copied().unwrap_or(0);
+            let mut r: Vec<f64> = (seg_start..value.len())
+                .map(|k| value[k] - tr.slope_per_day * t_days[k])
+                .collect();
+            let level = median(&mut r) - nominal;
+            let target = tol * tr.slope_per_day.signum();
+            if tr.slope_per_day != 0.0 {
+                let t_hit = (target - level) / tr.slope_per_day;
+                let now = level + tr.slope_per_day * last;
+                if now.abs() > tol {
+                    detail.push_str(&format!("; beyond the tolerance {} {unit}", tol));
+                } else if t_hit > *last {
+                    let day = g.nights[0].day as f64 + t_hit;
+                    let secs = (day.floor() as i64) * 86_400;
+                    detail.push_str(&format!(
+                        "; at this rate the tolerance {} {unit} is reached about {}",
+                        tol,
+                        robocal_stages::session::Timestamp::from_unix(secs).utc_date()
+                    ));
+                }
+            }
+        }
+        alerts.push(Alert {
+            kind: Kind::Trend,
+            parameter: p.name,
+            night: nights[first],
+            magnitude: tr.slope_per_day,
+            unit: per_unit,
+            detail,
+        });
+    }
+    // The decision rule: out of tolerance when beyond it by more than k standard uncertainties
+    // (the night's own sd, or the series' noise if that is larger).
+    let guard: Vec<f64> = sd
+        .iter()
+        .map(|s| cfg.coverage_factor * s.unwrap_or(0.0).max(sigma))
+        .collect();
+    let out_of = |k: usize| tolerance.is_some_and(|tol| deviation[k].abs() > tol + guard[k]);
+    if let Some(tol) = tolerance {
+        let mut k = 0;
+        while k < value.len() {
+            if !out_of(k) {
+                k += 1;
+                continue;
+            }
+            let start = k;
+            let mut worst = deviation[k];
+            while k < value.len() && out_of(k) {
+                if deviation[k].abs() > worst.abs() {
+                    worst = deviation[k];
+                }
+                k += 1;
+            }
+            let until = if k == value.len() {
+                "to the last night".to_string()
+            } else {
+                format!("to {}", date(k - 1))
+            };
+            let from = match p.nominal {
+                Nominal::Baseline => "from the baseline",
+                Nominal::Zero => "from zero",
+            };
+            alerts.push(Alert {
+                kind: Kind::Tolerance,
+                parameter: p.name,
+                night: nights[start],
+                magnitude: worst,
+                unit: unit.clone(),
+                detail: format!(
+                    "{} {unit} {from} against a tolerance of {} {unit}, beyond it by more than {} {unit} (k = {} standard uncertainties): {} night(s), {} {until}",
+                    fmt(deviation[start]),
+                    tol,
+                    fmt(guard[start]),
+                    cfg.coverage_factor,
+                    k - start,
+                    date(start)
+                ),
+            });
+        }
+    }
+    let out_of_tolerance = (0..value.len()).map(out_of).collect();
+    Some(Series {
+        parameter: p,
+        out_of_tolerance,
+        nights,
+        t_days,
+        value,
+        sd,
+        baseline,
+        deviation,
+        sigma,
+        steps,
+        trend,
+        tolerance,
+        alerts,
+    })
+}
+
+/// The first night on which the nights up to it already show the trend (Mann–Kendall over the
+/// prefix, with the same steps taken out): when a nightly run would first have raised it.
+fn first_significant(t: &[f64], x: &[f64], steps: &[usize], cfg: &Drift, sign: f64) -> usize {
+    let n = x.len();
+    let seg: Vec<usize> = (0..n)
+        .map(|i| steps.iter().filter(|&&s| s <= i).count())
+        .collect();
+    let mut s = 0.0;
+    let mut counts: Vec<f64> = vec![0.0; n + 1];
+    for m in 0..n {
+        for i in 0..m {
+            if seg[i] == seg[m] {
+                s += detect::sign(x[m] - x[i]) * detect::sign(t[m] - t[i]);
+            }
+        }
+        counts[seg[m]] += 1.0;
+        let var: f64 = counts
+            .iter()
+            .map(|&c| c * (c - 1.0) * (2.0 * c + 5.0) / 18.0)
+            .sum();
+        if m + 1 >= cfg.trend.min_nights && var > 0.0 {
+            let z = (s - detect::sign(s)) / var.sqrt();
+            if z * sign >= cfg.trend.threshold_z {
+                return m;
+            }
+        }
+    }
+    n - 1
+}
