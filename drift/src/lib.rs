@@ -12,7 +12,7 @@
 //!
 //! It writes two tables under the output root, each one Parquet file replaced whole on every
 //! analysis: `drift/drift.parquet` (a row per session and parameter) and
-//! `alerts/alerts.parquet` (a row per event); plots go to `drift/plots/` ([`plot`]).
+//! `alerts/alerts.parquet` (a row per event); plots go to `plots/` ([`plot`]).
 //! docs/drift.md describes the columns, the detectors and the plots.
 //!
 //! Times are UTC; a series' `t` is in days since the station and sensor's first night.
@@ -64,7 +64,7 @@ pub fn run_with(out: &Path, cfg: &Drift, plots: bool) -> Result<Outcome> {
         .collect();
     let mut written = report::write_tables(out, &analyses)?;
     if plots {
-        written.extend(plot::draw_all(&out.join("drift").join("plots"), &analyses)?);
+        written.extend(plot::draw_all(&out.join("plots"), &analyses)?);
     }
     Ok(Outcome {
         out: out.to_path_buf(),

@@ -42,7 +42,7 @@ fn main() -> ExitCode {
                 if a.no_plots {
                     "none (--no-plots)".to_string()
                 } else {
-                    format!("{}/drift/plots/", o.out.display())
+                    format!("{}/plots/", o.out.display())
                 }
             );
             if a.fail_on_alert && o.alert_count() > 0 {

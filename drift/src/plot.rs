@@ -4,8 +4,8 @@
 //! A parameter's plot shows its deviation (from the baseline, or from zero) night by night
 //! with a band of ± 2 of the night's own standard deviations, the tolerance lines, the fitted
 //! trend (when it is significant), steps as vertical lines, and the nights out of tolerance in
-//! red. Layout: `OUT/drift/plots/<station>/<sensor>/<parameter>.{png,svg}` and
-//! `OUT/drift/plots/<station>/dashboard.{png,svg}`. Text is drawn with an embedded DejaVu Sans,
+//! red. Layout: `OUT/plots/<station>/<sensor>/<parameter>.{png,svg}` and
+//! `OUT/plots/<station>/dashboard.{png,svg}`. Text is drawn with an embedded DejaVu Sans,
 //! so no system font is needed.
 
 use std::io::Cursor;
@@ -285,14 +285,15 @@ fn panel<DB: DrawingBackend>(
         BLACK.mix(0.5),
     ))?;
     {
-        for &y in &limits {
-            chart
-                .draw_series(LineSeries::new(
-                    [(-0.5, y), (t_end + 0.5, y)],
-                    TOLERANCE.stroke_width(1),
-                ))?
-                .label("tolerance")
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], TOLERANCE));
+        for (i, &y) in limits.iter().enumerate() {
+            let line = chart.draw_series(LineSeries::new(
+                [(-0.5, y), (t_end + 0.5, y)],
+                TOLERANCE.stroke_width(1),
+            ))?;
+            if i == 0 {
+                line.label("tolerance")
+                    .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], TOLERANCE));
+            }
         }
     }
     if let Some(tr) = s
@@ -303,7 +304,7 @@ fn panel<DB: DrawingBackend>(
         let mut bounds: Vec<usize> = vec![0];
         bounds.extend(s.steps.iter().map(|st| st.index));
         bounds.push(s.value.len());
-        for w in bounds.windows(2) {
+        for (i, w) in bounds.windows(2).enumerate() {
             let (a, b) = (w[0], w[1]);
             if b <= a {
                 continue;
@@ -313,18 +314,22 @@ fn panel<DB: DrawingBackend>(
                 .collect();
             let level = crate::detect::median(&mut r);
             let line = [s.t_days[a], s.t_days[b - 1]].map(|t| (t, level + tr.slope_per_day * t));
-            chart
-                .draw_series(LineSeries::new(line, TREND.stroke_width(2)))?
-                .label("trend")
-                .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], TREND.stroke_width(2)));
+            let drawn = chart.draw_series(LineSeries::new(line, TREND.stroke_width(2)))?;
+            if i == 0 {
+                drawn.label("trend").legend(|(x, y)| {
+                    PathElement::new([(x, y), (x + 14, y)], TREND.stroke_width(2))
+                });
+            }
         }
     }
-    for st in &s.steps {
+    for (i, st) in s.steps.iter().enumerate() {
         let x = s.t_days[st.index] - 0.5;
-        chart
-            .draw_series(LineSeries::new([(x, lo), (x, hi)], STEP.stroke_width(2)))?
-            .label("step")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], STEP.stroke_width(2)));
+        let drawn = chart.draw_series(LineSeries::new([(x, lo), (x, hi)], STEP.stroke_width(2)))?;
+        if i == 0 {
+            drawn
+                .label("step")
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], STEP.stroke_width(2)));
+        }
     }
     chart
         .draw_series(LineSeries::new(

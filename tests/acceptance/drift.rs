@@ -141,7 +141,7 @@ fn a_knock_and_a_tilt_are_named_and_stable_parameters_stay_quiet() {
     assert!(z[20] > 50.0, "the knock in sd units: {z:?}");
 
     // Plots: a PNG and an SVG per parameter, and the station's dashboard.
-    let plots = out.join("drift/plots/cell-2");
+    let plots = out.join("plots/cell-2");
     for f in [
         "dashboard.png",
         "ls-07/x_tx_mm.png",

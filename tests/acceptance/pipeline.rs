@@ -179,7 +179,7 @@ fn nightly_over_thirty_nights_then_incremental_reruns() {
         "noise only, yet alerts: {:?}",
         crate::drift::strings(&alerts, "detail")
     );
-    assert!(out.join("drift/plots/cell-9/dashboard.png").is_file());
+    assert!(out.join("plots/cell-9/dashboard.png").is_file());
 
     // A rerun with nothing new processes nothing and changes no table file.
     let tables = table_files(&out);

@@ -83,7 +83,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             super::drift::spawn(config, Some(&a.out), false, false)?;
         }
         _ => println!(
-            "  cargo run --release -p robocal-drift -- configs/nightly.yaml --out {out}   (then see {out}/drift/plots/)"
+            "  cargo run --release -p robocal-drift -- configs/nightly.yaml --out {out}   (then see {out}/plots/)"
         ),
     }
     Ok(if s.failed == 0 {
