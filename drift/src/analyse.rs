@@ -530,3 +530,171 @@ fn first_significant(t: &[f64], x: &[f64], steps: &[usize], cfg: &Drift, sign: f
     }
     n - 1
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+
+    use super::*;
+    use crate::tables::Night;
+
+    /// A station with `n` nights and the given columns (each a function of the night).
+    /// A column: its name, and its value on night k.
+    type Col<'a> = (&'static str, &'a dyn Fn(usize) -> Option<f64>);
+
+    fn group(n: usize, cols: &[Col]) -> Group {
+        let day0 = 20_000;
+        Group {
+            station: "s".into(),
+            sensor: "l".into(),
+            nights: (0..n)
+                .map(|k| Night {
+                    session_id: format!("n{k}"),
+                    recorded_at_us: (day0 + k as i64) * 86_400_000_000 + 7_200_000_000,
+                    date: format!("d{k}"),
+                    day: day0 as i32 + k as i32,
+                })
+                .collect(),
+            columns: cols
+                .iter()
+                .map(|(name, f)| (*name, (0..n).map(f).collect()))
+                .collect::<BTreeMap<_, _>>(),
+        }
+    }
+
+    fn cfg(tolerances: &[(&str, f64)]) -> Drift {
+        Drift {
+            tolerances: tolerances
+                .iter()
+                .map(|(k, v)| (k.to_string(), *v))
+                .collect(),
+            ..Drift::default()
+        }
+    }
+
+    fn series<'a>(a: &'a Analysis, name: &str) -> &'a Series {
+        a.series
+            .iter()
+            .find(|s| s.parameter.name == name)
+            .unwrap_or_else(|| panic!("no series {name}"))
+    }
+
+    #[test]
+    fn exact_knock_gives_its_step_tolerance_and_distance() {
+        // X's x translation steps by 0.3 mm on night 8 of 14, nothing else moves, no noise (sd
+        // 0.001 mm reported): exact deviations, the step on its night, the distance 0.3 mm and
+        // out of its 0.05 mm tolerance from that night on.
+        let tx = |k: usize| Some(10.0 + if k >= 8 { 0.3 } else { 0.0 });
+        let g = group(
+            14,
+            &[
+                ("x_tx_mm", &tx),
+                ("x_ty_mm", &|_| Some(5.0)),
+                ("x_tz_mm", &|_| Some(7.0)),
+                ("x_tx_mm_sd", &|_| Some(0.001)),
+                ("x_ty_mm_sd", &|_| Some(0.001)),
+                ("x_tz_mm_sd", &|_| Some(0.001)),
+            ],
+        );
+        let a = analyse(g, &cfg(&[("x_translation_distance_mm", 0.05)]));
+        let x = series(&a, "x_tx_mm");
+        assert_eq!(x.baseline, 10.0);
+        assert!((x.deviation[9] - 0.3).abs() < 1e-12);
+        assert_eq!(x.steps.iter().map(|s| s.index).collect::<Vec<_>>(), vec![8]);
+        let d = series(&a, "x_translation_distance_mm");
+        assert!((d.value[8] - 0.3).abs() < 1e-12 && d.value[7].abs() < 1e-12);
+        // The distance's sd is the translation's along the departure: 0.001 mm.
+        assert!((d.sd[9].expect("sd") - 0.001).abs() < 1e-12);
+        let kinds: Vec<(Kind, &str, usize)> = a
+            .alerts()
+            .map(|(_, al)| (al.kind, al.parameter, al.night))
+            .collect();
+        assert!(kinds.contains(&(Kind::Step, "x_tx_mm", 8)), "{kinds:?}");
+        assert!(
+            kinds.contains(&(Kind::Tolerance, "x_translation_distance_mm", 8)),
+            "{kinds:?}"
+        );
+        assert!(
+            kinds.iter().all(|(_, p, _)| p.starts_with("x_t")),
+            "only X's translation moved: {kinds:?}"
+        );
+        // Parameters without data are absent, not zero.
+        assert!(a.series.iter().all(|s| s.parameter.name != "fu_px"));
+    }
+
+    #[test]
+    fn rotation_vectors_near_pi_are_unwrapped() {
+        // Z rotated by π − 0.001 rad about x; the calibration returns either of its two
+        // rotation vectors night by night. Unwrapped, nothing moves.
+        use std::f64::consts::PI;
+        let th = PI - 0.001;
+        let rx = move |k: usize| Some(if k % 3 == 1 { th - 2.0 * PI } else { th });
+        let g = group(
+            12,
+            &[
+                ("z_rx_rad", &rx),
+                ("z_ry_rad", &|_| Some(0.0)),
+                ("z_rz_rad", &|_| Some(0.0)),
+                ("z_rx_rad_sd", &|_| Some(1e-5)),
+                ("z_ry_rad_sd", &|_| Some(1e-5)),
+                ("z_rz_rad_sd", &|_| Some(1e-5)),
+            ],
+        );
+        let a = analyse(g, &cfg(&[]));
+        let r = series(&a, "z_rx_rad");
+        assert!(
+            r.value.iter().all(|v| (v - th).abs() < 1e-12),
+            "{:?}",
+            r.value
+        );
+        let ang = series(&a, "z_rotation_angle_deg");
+        assert!(ang.value.iter().all(|v| v.abs() < 1e-9), "{:?}", ang.value);
+        assert_eq!(a.alerts().count(), 0);
+    }
+
+    #[test]
+    fn a_pinned_baseline_and_the_guard_band() {
+        // fu rises by 1 px a night; the baseline is pinned to night 3. With an sd of 0.5 px and
+        // k = 2, a 4 px tolerance is proven exceeded only beyond 5 px: from night 9 on.
+        let g = group(
+            12,
+            &[
+                ("fu_px", &|k| Some(1000.0 + k as f64)),
+                ("fu_px_sd", &|_| Some(0.5)),
+            ],
+        );
+        let mut c = cfg(&[("fu_px", 4.0)]);
+        c.baseline.session = Some("n3".into());
+        let a = analyse(g, &c);
+        assert_eq!(a.baseline_nights, vec![3]);
+        let fu = series(&a, "fu_px");
+        assert_eq!(fu.baseline, 1003.0);
+        let first_out = fu.out_of_tolerance.iter().position(|&o| o);
+        assert_eq!(first_out, Some(9), "{:?}", fu.out_of_tolerance);
+        let tol: Vec<usize> = fu
+            .alerts
+            .iter()
+            .filter(|a| a.kind == Kind::Tolerance)
+            .map(|a| a.night)
+            .collect();
+        assert_eq!(tol, vec![9]);
+        // A pinned session that is not this station's: the first nights, and the note says so.
+        c.baseline.session = Some("elsewhere".into());
+        let g = group(12, &[("fu_px", &|_| Some(1000.0))]);
+        let a = analyse(g, &c);
+        assert_eq!(a.baseline_nights, vec![0, 1, 2, 3, 4]);
+        assert!(a.baseline_note.contains("is not one of this station's"));
+    }
+
+    #[test]
+    fn one_night_or_no_data() {
+        let a = analyse(
+            group(1, &[("fu_px", &|_| Some(1000.0))]),
+            &cfg(&[("fu_px", 1.0)]),
+        );
+        assert_eq!(a.series.len(), 1);
+        assert_eq!(a.alerts().count(), 0);
+        let a = analyse(group(6, &[("fu_px", &|_| None)]), &cfg(&[]));
+        assert!(a.series.is_empty());
+    }
+}
