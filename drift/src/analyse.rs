@@ -109,6 +109,22 @@ fn vec3(g: &Group, names: [&str; 3]) -> Vec<Option<Vector3<f64>>> {
         .collect()
 }
 
+/// A column as read: a value or null per night.
+type Column = Vec<Option<f64>>;
+
+/// The vector `{prefix}_{c}_{unit}` for the three components, and each component's sd column.
+fn vec3_sd(
+    g: &Group,
+    prefix: &str,
+    comps: [&str; 3],
+    unit: &str,
+) -> (Vec<Option<Vector3<f64>>>, Vec<Column>) {
+    let names = comps.map(|c| format!("{prefix}_{c}_{unit}"));
+    let v = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
+    let sds = names.iter().map(|c| g.column(&format!("{c}_sd"))).collect();
+    (v, sds)
+}
+
 /// The component-wise median of `v` over the baseline nights.
 fn baseline_vec(v: &[Option<Vector3<f64>>], base: &[usize]) -> Option<Vector3<f64>> {
     let pts: Vec<Vector3<f64>> = base.iter().filter_map(|&i| v[i]).collect();
@@ -151,15 +167,8 @@ fn derived(g: &Group, name: &str, base: &[usize]) -> Vec<Option<(f64, Option<f64
                 .collect()
         }
         X_TRANSLATION_DISTANCE_MM | Z_TRANSLATION_DISTANCE_MM => {
-            let p = if name == X_TRANSLATION_DISTANCE_MM {
-                "x"
-            } else {
-                "z"
-            };
-            let names = ["tx", "ty", "tz"].map(|c| format!("{p}_{c}_mm"));
-            let t = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
-            let sds: Vec<Vec<Option<f64>>> =
-                names.iter().map(|c| g.column(&format!("{c}_sd"))).collect();
+            let x = name == X_TRANSLATION_DISTANCE_MM;
+            let (t, sds) = vec3_sd(g, if x { "x" } else { "z" }, ["tx", "ty", "tz"], "mm");
             let Some(b) = baseline_vec(&t, base) else {
                 return none;
             };
@@ -171,15 +180,8 @@ fn derived(g: &Group, name: &str, base: &[usize]) -> Vec<Option<(f64, Option<f64
                 .collect()
         }
         X_ROTATION_ANGLE_DEG | Z_ROTATION_ANGLE_DEG => {
-            let p = if name == X_ROTATION_ANGLE_DEG {
-                "x"
-            } else {
-                "z"
-            };
-            let names = ["rx", "ry", "rz"].map(|c| format!("{p}_{c}_rad"));
-            let r = vec3(g, [&names[0], &names[1], &names[2]].map(String::as_str));
-            let sds: Vec<Vec<Option<f64>>> =
-                names.iter().map(|c| g.column(&format!("{c}_sd"))).collect();
+            let x = name == X_ROTATION_ANGLE_DEG;
+            let (r, sds) = vec3_sd(g, if x { "x" } else { "z" }, ["rx", "ry", "rz"], "rad");
             let Some(b) = baseline_vec(&r, base) else {
                 return none;
             };

@@ -10,7 +10,7 @@ use polars::prelude::*;
 use robocal_acceptance::repo_root;
 use robocal_datasets::scenario::Scenario;
 
-use crate::{drift_binary, robocal};
+use crate::{drift_binary, run_in_process};
 
 pub fn strings(df: &DataFrame, name: &str) -> Vec<String> {
     df.column(name)
@@ -64,16 +64,11 @@ fn a_knock_and_a_tilt_are_named_and_stable_parameters_stay_quiet() {
     scenario.write_archive(&archive).expect("simulate");
     let out = work.path().join("out");
     let config = repo_root().join("configs/nightly.yaml");
-    let args = [
-        "run",
-        config.to_str().expect("utf-8"),
-        "--archive",
-        archive.to_str().expect("utf-8"),
-        "--out",
-        out.to_str().expect("utf-8"),
-    ];
     // The run ends with the analysis (drift.after_run in nightly.yaml).
-    assert_eq!(robocal(&args), std::process::ExitCode::SUCCESS);
+    assert_eq!(
+        run_in_process(&config, &archive, &out, &[]),
+        std::process::ExitCode::SUCCESS
+    );
     let got = alerts(&out);
     let has = |p: &str, k: &str| got.iter().any(|(pp, kk, _)| pp == p && kk == k);
 

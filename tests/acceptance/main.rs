@@ -25,3 +25,22 @@ pub fn robocal(args: &[&str]) -> ExitCode {
 pub fn drift_binary() -> std::path::PathBuf {
     std::path::PathBuf::from(env!("CARGO_BIN_EXE_robocal-drift-under-test"))
 }
+
+/// `robocal run CONFIG --archive ARCHIVE --out OUT EXTRA…`, in-process.
+pub fn run_in_process(
+    config: &std::path::Path,
+    archive: &std::path::Path,
+    out: &std::path::Path,
+    extra: &[&str],
+) -> ExitCode {
+    let mut args = vec![
+        "run",
+        config.to_str().expect("utf-8"),
+        "--archive",
+        archive.to_str().expect("utf-8"),
+        "--out",
+        out.to_str().expect("utf-8"),
+    ];
+    args.extend_from_slice(extra);
+    robocal(&args)
+}

@@ -15,7 +15,7 @@ use robocal::run::{self, Options, Outcome};
 use robocal_acceptance::{copy_dir, repo_root, tree};
 use robocal_datasets::scenario::Scenario;
 
-use crate::robocal;
+use crate::run_in_process;
 
 /// The night count of the shared archive.
 const NIGHTS: usize = 30;
@@ -76,19 +76,6 @@ fn table_files(out: &Path) -> BTreeMap<String, Vec<u8>> {
         .into_iter()
         .filter(|(k, _)| k.ends_with(".parquet") && !k.starts_with("runs/"))
         .collect()
-}
-
-fn run_in_process(config: &Path, archive: &Path, out: &Path, extra: &[&str]) -> ExitCode {
-    let mut args = vec![
-        "run",
-        config.to_str().expect("utf-8"),
-        "--archive",
-        archive.to_str().expect("utf-8"),
-        "--out",
-        out.to_str().expect("utf-8"),
-    ];
-    args.extend_from_slice(extra);
-    robocal(&args)
 }
 
 fn summary(archive: &Path, out: &Path, opts: Options) -> run::Summary {
