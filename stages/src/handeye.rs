@@ -120,7 +120,7 @@ pub fn linear(robot: &[Iso3], cam: &[Iso3], params: &Params) -> Result<(Iso3, Is
     let (v, ratio) = null_vector(&a);
     if !(ratio < 0.5) {
         return Err(degenerate(
-            "the rotations do not determine X and Z (the null space is not one-dimensional)",
+            "the rotations do not determine X and Z (the null space is not one-dimensional): the robot's motions are degenerate, or its rotations and the camera's disagree, as when images and poses are mismatched",
         ));
     }
     let rx = Matrix3::from_column_slice(&v.as_slice()[..9]);

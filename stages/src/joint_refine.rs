@@ -40,6 +40,10 @@ pub struct Params {
     pub centroid_bias: bool,
     /// Rounds of re-weighting and bias re-prediction.
     pub rounds: usize,
+    /// Refuse a calibration whose estimated image noise (the circle or stripe residuals' σ)
+    /// exceeds this, pixels: it has converged to a model that its own images contradict
+    /// (mismatched images, a wrong board description), and must not be reported as good.
+    pub max_noise_px: f64,
 }
 
 impl Default for Params {
@@ -48,6 +52,7 @@ impl Default for Params {
             distortion: DistortionModel::K1K2P1P2,
             centroid_bias: true,
             rounds: 3,
+            max_noise_px: 5.0,
         }
     }
 }
@@ -529,6 +534,27 @@ pub fn refine(
     })
 }
 
+/// The quality gate: image noise far above what a camera gives means the model is wrong.
+fn check_noise(r: &Refined, params: &Params) -> Result<()> {
+    let limit = params.max_noise_px;
+    let worst = [
+        ("circle", Some(r.circle_sigma_px)),
+        ("stripe", r.stripe_sigma_px),
+    ]
+    .into_iter()
+    .filter_map(|(what, s)| s.map(|s| (what, s)))
+    .find(|(_, s)| !(s.is_finite() && *s <= limit));
+    match worst {
+        Some((what, sigma)) => Err(Error::Degenerate {
+            stage: "joint_refine",
+            reason: format!(
+                "the calibration converged to a model its images contradict: the {what} residuals' σ is {sigma:.2} px, beyond the limit of {limit} px (max_noise_px); are images swapped between poses, or is the board described wrongly?"
+            ),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// Stage `joint_refine`.
 pub struct JointRefine;
 
@@ -671,6 +697,7 @@ pub fn calibration(
             "joint_refine",
         )?,
     };
+    check_noise(&refined, params)?;
     let mut poses = s.views.poses.clone();
     for (k, p) in poses
         .iter_mut()

@@ -4,8 +4,10 @@ mod calibration;
 mod cli;
 mod configs;
 mod drift;
+mod faults;
 mod pipeline;
 mod shared_data;
+mod storage;
 
 use std::process::ExitCode;
 

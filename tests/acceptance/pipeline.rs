@@ -11,7 +11,7 @@ use std::time::Duration;
 use polars::prelude::*;
 use robocal::config;
 use robocal::dag;
-use robocal::run::{self, Options, Outcome};
+use robocal::run::{self, Options};
 use robocal_acceptance::{copy_dir, repo_root, tree};
 use robocal_datasets::scenario::Scenario;
 
@@ -22,7 +22,7 @@ const NIGHTS: usize = 30;
 
 /// A 30-night archive of one station: 5 poses and 10 scan frames a night, so that the whole
 /// archive simulates in about a minute (the pipeline does not care how many).
-fn archive() -> &'static Path {
+pub fn archive() -> &'static Path {
     static ARCHIVE: OnceLock<PathBuf> = OnceLock::new();
     ARCHIVE.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tmp").keep();
@@ -49,7 +49,7 @@ fn nightly() -> PathBuf {
 
 /// nightly.yaml without the drift analysis after the run (for the runs a test kills: an
 /// orphaned analysis would outlive its killed parent).
-fn nightly_without_drift(dir: &Path) -> PathBuf {
+pub fn nightly_without_drift(dir: &Path) -> PathBuf {
     let text = std::fs::read_to_string(nightly()).expect("nightly.yaml");
     assert!(
         text.contains("after_run: true"),
@@ -60,7 +60,7 @@ fn nightly_without_drift(dir: &Path) -> PathBuf {
     f
 }
 
-fn frame(out: &Path, table: &str) -> DataFrame {
+pub fn frame(out: &Path, table: &str) -> DataFrame {
     let dir = out.join(table);
     LazyFrame::scan_parquet(
         PlRefPath::new(dir.to_str().expect("utf-8")),
@@ -78,7 +78,7 @@ fn table_files(out: &Path) -> BTreeMap<String, Vec<u8>> {
         .collect()
 }
 
-fn summary(archive: &Path, out: &Path, opts: Options) -> run::Summary {
+pub fn summary(archive: &Path, out: &Path, opts: Options) -> run::Summary {
     let loaded = config::load(&nightly()).expect("nightly.yaml loads");
     let plan = dag::plan(&loaded).expect("nightly.yaml plans");
     run::run(
@@ -350,142 +350,6 @@ fn sigkill_at_any_moment_then_rerun_gives_the_uninterrupted_tables() {
     assert!(
         tree(out.path()).keys().all(|k| !k.contains(".tmp-")),
         "temporaries swept"
-    );
-}
-
-/// A copy of the first good session of the shared archive, as `name`, changed by `edit`.
-fn broken(root: &Path, name: &str, edit: impl FnOnce(&Path)) -> PathBuf {
-    let src = std::fs::read_dir(archive().join("2026-10-01"))
-        .expect("night dir")
-        .flatten()
-        .next()
-        .expect("a session")
-        .path();
-    let dir = root.join(name);
-    copy_dir(&src, &dir);
-    let yaml = dir.join("session.yaml");
-    let text = std::fs::read_to_string(&yaml).expect("session.yaml");
-    let old_id = text
-        .lines()
-        .find_map(|l| l.strip_prefix("session_id: "))
-        .expect("session_id")
-        .trim()
-        .to_string();
-    std::fs::write(&yaml, text.replace(&old_id, name)).expect("rename the session");
-    edit(&dir);
-    dir
-}
-
-fn first_image(dir: &Path) -> PathBuf {
-    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("board"))
-        .expect("board/")
-        .flatten()
-        .map(|e| e.path())
-        .collect();
-    v.sort();
-    v.remove(0)
-}
-
-fn edit_csv(dir: &Path, f: impl Fn(&str) -> String) {
-    let p = dir.join("poses.csv");
-    let text = std::fs::read_to_string(&p).expect("poses.csv");
-    std::fs::write(&p, f(&text)).expect("write");
-}
-
-#[test]
-fn broken_sessions_fail_alone_with_their_file_and_reason() {
-    let work = tempfile::tempdir().expect("tmp");
-    let arch = work.path().join("archive");
-    for night in ["2026-10-02", "2026-10-03", "2026-10-04"] {
-        copy_dir(&archive().join(night), &arch.join(night));
-    }
-    let bad = arch.join("broken");
-    let cases: Vec<(&str, &str, &str)> = vec![
-        // (session, file the failure names, words of the reason)
-        ("truncated-png", "board/", "board"),
-        ("zero-byte", "board/", "board"),
-        ("missing-image", "poses.csv", "does not exist"),
-        ("nan-in-csv", "poses.csv", "NaN"),
-        ("unknown-key", "session.yaml", "unknown key `colour`"),
-        ("escaping-path", "poses.csv", ".."),
-        ("two-poses", "", "3"),
-    ];
-    broken(&bad, "truncated-png", |d| {
-        let img = first_image(d);
-        let bytes = std::fs::read(&img).expect("read");
-        std::fs::write(&img, &bytes[..bytes.len() / 3]).expect("truncate");
-    });
-    broken(&bad, "zero-byte", |d| {
-        std::fs::write(first_image(d), b"").expect("empty");
-    });
-    broken(&bad, "missing-image", |d| {
-        std::fs::remove_file(first_image(d)).expect("remove");
-    });
-    broken(&bad, "nan-in-csv", |d| {
-        edit_csv(d, |t| {
-            let mut lines: Vec<String> = t.lines().map(String::from).collect();
-            let mut cells: Vec<String> = lines[1].split(',').map(String::from).collect();
-            cells[1] = "NaN".into();
-            lines[1] = cells.join(",");
-            lines.join("\n") + "\n"
-        });
-    });
-    broken(&bad, "unknown-key", |d| {
-        let p = d.join("session.yaml");
-        let t = std::fs::read_to_string(&p).expect("read");
-        std::fs::write(&p, format!("{t}colour: blue\n")).expect("write");
-    });
-    broken(&bad, "escaping-path", |d| {
-        edit_csv(d, |t| t.replacen("board/", "../board/", 1));
-    });
-    broken(&bad, "two-poses", |d| {
-        edit_csv(d, |t| {
-            t.lines().take(3).collect::<Vec<_>>().join("\n") + "\n"
-        });
-    });
-    let before = tree(&arch);
-    let out = work.path().join("out");
-    assert_eq!(
-        run_in_process(&nightly(), &arch, &out, &[]),
-        ExitCode::from(1),
-        "some sessions failed"
-    );
-    assert_eq!(tree(&arch), before, "the archive is untouched");
-    let cal = frame(&out, "calibrations");
-    assert_eq!(cal.height(), 3, "every good session is in calibrations");
-    let failures = frame(&out, "failures");
-    assert_eq!(failures.height(), cases.len(), "one row per broken session");
-    let strs = |name: &str| -> Vec<String> {
-        failures
-            .column(name)
-            .and_then(|c| {
-                c.str()
-                    .map(|s| s.iter().map(|x| x.unwrap_or("").to_string()).collect())
-            })
-            .expect(name)
-    };
-    let (ids, files, errors) = (strs("session_id"), strs("file"), strs("error"));
-    for (session, file, words) in &cases {
-        let i = ids
-            .iter()
-            .position(|id| id == session)
-            .unwrap_or_else(|| panic!("{session} has no failures row: {ids:?}"));
-        assert!(
-            files[i].contains(file) && files[i].contains(session),
-            "{session}: file `{}`",
-            files[i]
-        );
-        assert!(errors[i].contains(words), "{session}: `{}`", errors[i]);
-    }
-    // The failures stay failures on a rerun (retried, same rows), the good ones are skipped.
-    let s = summary(&arch, &out, Options::default());
-    assert_eq!((s.skipped, s.failed), (3, cases.len()));
-    assert!(
-        s.sessions
-            .iter()
-            .filter(|(_, o)| matches!(o, Outcome::Failed(1)))
-            .count()
-            == cases.len()
     );
 }
 
