@@ -14,6 +14,8 @@
 //! - [`simulate`]: one session, written to disk atomically with its truth.
 //! - [`scenario`]: multi-night archives with drift, from YAML under `configs/scenarios/`.
 
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
 pub mod preset;
 pub mod render;
 pub mod rng;

@@ -17,6 +17,8 @@
 //!
 //! Times are UTC; a series' `t` is in days since the station and sensor's first night.
 
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
 pub mod analyse;
 pub mod detect;
 pub mod error;

@@ -9,6 +9,8 @@
 //! - `tables`: the Parquet tables, hive-partitioned, written atomically;
 //! - `report`, `evaluate`: the JSON document of one calibration, and scoring against truth.
 
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
+
 pub mod cli;
 pub mod config;
 pub mod dag;

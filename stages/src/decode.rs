@@ -5,6 +5,9 @@
 //! Grey levels stay on the image's own scale (0–255 or 0–65535), the scale the session's noise
 //! is stated in. The size must be `camera.width` × `camera.height` of session.yaml.
 
+// Reads files: no indexing that can panic on what they hold.
+#![deny(clippy::indexing_slicing)]
+
 use std::path::Path;
 
 use image::{DynamicImage, ImageFormat, ImageReader};
@@ -26,8 +29,11 @@ pub struct Gray {
 }
 
 impl Gray {
-    /// Grey level at integer pixel (u, v); the caller keeps (u, v) inside the image.
+    /// Grey level at integer pixel (u, v); the caller keeps (u, v) inside the image (the
+    /// detectors' inner loops: an index out of it is a bug of theirs, which the fuzz targets
+    /// look for, not something a file can cause).
     #[inline]
+    #[allow(clippy::indexing_slicing)]
     pub fn at(&self, u: usize, v: usize) -> f32 {
         self.data[v * self.width + u]
     }
@@ -143,8 +149,10 @@ fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
         DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 255.0),
         DynamicImage::ImageLumaA8(b) => (
             b.into_raw()
-                .chunks_exact(2)
-                .map(|p| f32::from(p[0]))
+                .as_chunks::<2>()
+                .0
+                .iter()
+                .map(|[l, _]| f32::from(*l))
                 .collect(),
             255.0,
         ),
@@ -153,36 +161,46 @@ fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
         }
         DynamicImage::ImageLumaA16(b) => (
             b.into_raw()
-                .chunks_exact(2)
-                .map(|p| f32::from(p[0]))
+                .as_chunks::<2>()
+                .0
+                .iter()
+                .map(|[l, _]| f32::from(*l))
                 .collect(),
             65535.0,
         ),
         DynamicImage::ImageRgb8(b) => (
             b.into_raw()
-                .chunks_exact(3)
-                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .as_chunks::<3>()
+                .0
+                .iter()
+                .map(|[r, g, b]| luma((*r).into(), (*g).into(), (*b).into()))
                 .collect(),
             255.0,
         ),
         DynamicImage::ImageRgba8(b) => (
             b.into_raw()
-                .chunks_exact(4)
-                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .as_chunks::<4>()
+                .0
+                .iter()
+                .map(|[r, g, b, _]| luma((*r).into(), (*g).into(), (*b).into()))
                 .collect(),
             255.0,
         ),
         DynamicImage::ImageRgb16(b) => (
             b.into_raw()
-                .chunks_exact(3)
-                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .as_chunks::<3>()
+                .0
+                .iter()
+                .map(|[r, g, b]| luma((*r).into(), (*g).into(), (*b).into()))
                 .collect(),
             65535.0,
         ),
         DynamicImage::ImageRgba16(b) => (
             b.into_raw()
-                .chunks_exact(4)
-                .map(|p| luma(p[0].into(), p[1].into(), p[2].into()))
+                .as_chunks::<4>()
+                .0
+                .iter()
+                .map(|[r, g, b, _]| luma((*r).into(), (*g).into(), (*b).into()))
                 .collect(),
             65535.0,
         ),
@@ -253,6 +271,7 @@ fn node(
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::*;
     use image::{ImageBuffer, Luma, Rgb};

@@ -30,6 +30,8 @@ pub struct ViewObs {
 }
 
 /// The nearest rotation to a 3 × 3 matrix (polar decomposition by SVD, det = +1).
+// `svd(true, true)` always returns U and Vᵀ: the expects cannot fire.
+#[allow(clippy::expect_used)]
 pub fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = m.svd(true, true);
     let (u, vt) = (svd.u.expect("U"), svd.v_t.expect("Vᵀ"));

@@ -27,6 +27,7 @@
 //! - [`kinematics`]: the standard Denavit–Hartenberg chain, forward and numerical inverse kinematics.
 //! - [`session`]: reading (and writing) `robocal-session/1` sessions and simulator `truth.yaml`.
 
+#![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must fail a check.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 // Numerical loops index several parallel arrays by the same index; iterators would hide that.

@@ -16,6 +16,9 @@
 //! Loading collects every problem at once, each with its line and column ([`load`]); the
 //! graph itself is checked by [`crate::dag::plan`].
 
+// Reads files: no indexing that can panic on what they hold.
+#![deny(clippy::indexing_slicing)]
+
 pub mod drift;
 pub mod yaml;
 
@@ -289,7 +292,7 @@ fn deserialize_all<T: serde::de::DeserializeOwned>(
                     }
                 ),
             ));
-            if remove(value, &path[prefix.len()..], &key) {
+            if remove(value, path.get(prefix.len()..).unwrap_or_default(), &key) {
                 continue;
             }
             return None;
@@ -332,6 +335,7 @@ fn remove(value: &mut serde_json::Value, path: &[PathStep], key: &str) -> bool {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::*;
 

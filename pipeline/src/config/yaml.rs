@@ -158,6 +158,7 @@ pub fn path_text(path: &[PathStep]) -> String {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::*;
 

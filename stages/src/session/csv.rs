@@ -50,6 +50,7 @@ pub fn records(text: &str) -> Vec<Record<'_>> {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::records;
 

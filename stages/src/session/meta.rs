@@ -273,15 +273,15 @@ fn check_markers(
             ok = false;
             continue;
         };
-        if rc.len() != 2 {
+        let [row_node, col_node] = rc else {
             c.error(
                 item,
                 format!("a marker cell is [row, col], found {} numbers", rc.len()),
             );
             ok = false;
             continue;
-        }
-        let (Some(r), Some(col)) = (c.integer(&rc[0], "row"), c.integer(&rc[1], "col")) else {
+        };
+        let (Some(r), Some(col)) = (c.integer(row_node, "row"), c.integer(col_node, "col")) else {
             ok = false;
             continue;
         };

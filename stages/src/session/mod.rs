@@ -8,6 +8,9 @@
 //! [`truth`] reads the simulator's `truth.yaml` (for tests and scoring only; the pipeline must
 //! never read it while calibrating). [`write`] writes sessions in the same format.
 
+// Reads files: no indexing that can panic on what they hold.
+#![deny(clippy::indexing_slicing)]
+
 mod csv;
 mod meta;
 mod numbers;

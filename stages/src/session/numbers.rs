@@ -27,36 +27,36 @@ pub fn parse_decimal(text: &str) -> Result<f64, String> {
 }
 
 fn grammar_ok(b: &[u8]) -> bool {
+    let at = |i: usize| b.get(i).copied();
+    let digits_from = |mut i: usize| {
+        while at(i).is_some_and(|c| c.is_ascii_digit()) {
+            i += 1;
+        }
+        i
+    };
     let mut i = 0;
-    if i < b.len() && (b[i] == b'+' || b[i] == b'-') {
+    if matches!(at(i), Some(b'+' | b'-')) {
         i += 1;
     }
     let int_start = i;
-    while i < b.len() && b[i].is_ascii_digit() {
-        i += 1;
-    }
+    i = digits_from(i);
     let int_digits = i - int_start;
     let mut frac_digits = 0;
-    if i < b.len() && b[i] == b'.' {
-        i += 1;
-        let s = i;
-        while i < b.len() && b[i].is_ascii_digit() {
-            i += 1;
-        }
+    if at(i) == Some(b'.') {
+        let s = i + 1;
+        i = digits_from(s);
         frac_digits = i - s;
     }
     if int_digits == 0 && frac_digits == 0 {
         return false;
     }
-    if i < b.len() && (b[i] == b'e' || b[i] == b'E') {
+    if matches!(at(i), Some(b'e' | b'E')) {
         i += 1;
-        if i < b.len() && (b[i] == b'+' || b[i] == b'-') {
+        if matches!(at(i), Some(b'+' | b'-')) {
             i += 1;
         }
         let s = i;
-        while i < b.len() && b[i].is_ascii_digit() {
-            i += 1;
-        }
+        i = digits_from(s);
         if i == s {
             return false;
         }
@@ -65,6 +65,7 @@ fn grammar_ok(b: &[u8]) -> bool {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::parse_decimal;
 

@@ -162,7 +162,7 @@ fn read_row(
     diags: &mut Vec<Diagnostic>,
 ) -> Option<Row> {
     let at = |f: &Field, msg: String| Diagnostic::at(file, f.line, f.column, msg);
-    if rec.fields.len() == 1 && rec.fields[0].text.is_empty() {
+    if matches!(rec.fields.as_slice(), [f] if f.text.is_empty()) {
         diags.push(Diagnostic::at(file, rec.line, 1, "empty line"));
         return None;
     }
@@ -179,7 +179,7 @@ fn read_row(
         return None;
     }
     let before = diags.len();
-    let idx_field = &rec.fields[0];
+    let idx_field = rec.fields.first()?;
     let index_name = table.index_col();
     let index = match idx_field.text.parse::<usize>() {
         Ok(i) if idx_field.text.bytes().all(|b| b.is_ascii_digit()) => Some(i),
@@ -208,36 +208,35 @@ fn read_row(
         RobotColumns::None => 0,
     };
     let mut values = Vec::with_capacity(nrobot);
-    for f in &rec.fields[1..1 + nrobot] {
+    for f in rec.fields.get(1..1 + nrobot).unwrap_or_default() {
         match numbers::parse_decimal(f.text) {
             Ok(x) => values.push(x),
             Err(why) => diags.push(at(f, why)),
         }
     }
-    let robot_pose = if values.len() == nrobot {
-        match robot {
-            RobotColumns::Joints => Some(RobotPose::Joints([
-                values[0], values[1], values[2], values[3], values[4], values[5],
-            ])),
-            RobotColumns::Flange => {
-                let q = &values[3..7];
-                let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-                if (norm - 1.0).abs() > 1e-6 {
-                    diags.push(at(&rec.fields[4], format!("quaternion (qw, qx, qy, qz) must be a unit quaternion, its norm is {norm}")));
-                    None
-                } else {
-                    let rot = quat_wxyz(q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm);
-                    let t = Translation3::from(Vector3::new(values[0], values[1], values[2]));
-                    Some(RobotPose::Flange(Iso3::from_parts(t, rot)))
-                }
+    let robot_pose = match (robot, values.as_slice()) {
+        (RobotColumns::Joints, &[a, b, c, d, e, f]) => Some(RobotPose::Joints([a, b, c, d, e, f])),
+        (RobotColumns::Flange, &[x, y, z, qw, qx, qy, qz]) => {
+            let norm = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+            if (norm - 1.0).abs() > 1e-6 {
+                let qw_field = rec.fields.get(4).unwrap_or(idx_field);
+                diags.push(at(
+                    qw_field,
+                    format!(
+                        "quaternion (qw, qx, qy, qz) must be a unit quaternion, its norm is {norm}"
+                    ),
+                ));
+                None
+            } else {
+                let rot = quat_wxyz(qw / norm, qx / norm, qy / norm, qz / norm);
+                let t = Translation3::from(Vector3::new(x, y, z));
+                Some(RobotPose::Flange(Iso3::from_parts(t, rot)))
             }
-            RobotColumns::None => None,
         }
-    } else {
-        None
+        _ => None,
     };
     let mut images = Vec::new();
-    for f in &rec.fields[1 + nrobot..] {
+    for f in rec.fields.get(1 + nrobot..).unwrap_or_default() {
         match paths::check_inside(session_dir, canonical_dir, f.text) {
             Ok(p) => images.push(p),
             Err(why) => diags.push(at(f, why)),

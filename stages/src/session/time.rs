@@ -31,11 +31,12 @@ impl Timestamp {
             }
             std::str::from_utf8(part).ok()?.parse().ok()
         };
-        let sep_ok = b[4] == b'-'
-            && b[7] == b'-'
-            && matches!(b[10], b'T' | b't' | b' ')
-            && b[13] == b':'
-            && b[16] == b':';
+        let at = |i: usize| b.get(i).copied().unwrap_or(0);
+        let sep_ok = at(4) == b'-'
+            && at(7) == b'-'
+            && matches!(at(10), b'T' | b't' | b' ')
+            && at(13) == b':'
+            && at(16) == b':';
         let (Some(year), Some(month), Some(day), Some(hour), Some(minute), Some(second)) = (
             num(0, 4),
             num(5, 2),
@@ -54,9 +55,11 @@ impl Timestamp {
         if b.get(i) == Some(&b'.') {
             i += 1;
             let start = i;
-            while i < b.len() && b[i].is_ascii_digit() {
+            while let Some(&c) = b.get(i)
+                && c.is_ascii_digit()
+            {
                 if i - start < 9 {
-                    nanos = nanos * 10 + u32::from(b[i] - b'0');
+                    nanos = nanos * 10 + u32::from(c - b'0');
                 }
                 i += 1;
             }
@@ -69,7 +72,7 @@ impl Timestamp {
         }
         let offset_minutes = match b.get(i) {
             Some(b'Z' | b'z') if i + 1 == b.len() => 0,
-            Some(&sign @ (b'+' | b'-')) if i + 6 == b.len() && b[i + 3] == b':' => {
+            Some(&sign @ (b'+' | b'-')) if i + 6 == b.len() && at(i + 3) == b':' => {
                 let (Some(oh), Some(om)) = (num(i + 1, 2), num(i + 4, 2)) else {
                     return Err(bad());
                 };
@@ -169,6 +172,7 @@ fn civil_from_days(z: i64) -> (i64, i64, i64) {
 }
 
 #[cfg(test)]
+#[allow(clippy::indexing_slicing)]
 mod tests {
     use super::Timestamp;
 

@@ -5,6 +5,8 @@ use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
 /// The unit vector `x` minimising `|A·x|`: the right singular vector of the smallest singular
 /// value, and the ratio of the smallest to the second-smallest singular value (near 0 for a
 /// well-determined null space, near 1 for a degenerate one).
+// `svd(false, true)` always returns Vᵀ: the expect cannot fire.
+#[allow(clippy::expect_used)]
 pub fn null_vector(a: &DMatrix<f64>) -> (DVector<f64>, f64) {
     let n = a.ncols();
     let a = if a.nrows() < n {
