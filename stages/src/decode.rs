@@ -131,7 +131,10 @@ pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<D
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_SIDE_PX);
     limits.max_image_height = Some(MAX_SIDE_PX);
-    limits.max_alloc = Some(1 << 30);
+    // The header matched the session's size: no buffer beyond that image at 16-bit RGBA
+    // (plus the decoder's own working memory) is ever needed, so a file that claims more is
+    // refused rather than decompressed.
+    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (16 << 20));
     reader.limits(limits);
     let img = reader
         .decode()

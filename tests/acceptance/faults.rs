@@ -364,6 +364,10 @@ cases! {
 #[test]
 fn the_good_sessions_are_whole_and_the_archive_untouched() {
     let f = fixture();
+    // The rows, for docs/reliability.md (`--nocapture` shows them).
+    for (id, stage, file, error) in &f.failures {
+        eprintln!("FAULT {id} | {stage} | {file} | {error}");
+    }
     assert_eq!(f.code, ExitCode::from(1), "some sessions failed");
     assert!(f.untouched, "the archive was written");
     let ok: Vec<&String> = f
