@@ -1,5 +1,8 @@
 //! Shared by the targets: a scratch directory per process, and images from fuzz bytes.
 
+// Each target includes this file and uses part of it.
+#![allow(dead_code)]
+
 use std::path::PathBuf;
 
 use robocal_stages::decode::Gray;
