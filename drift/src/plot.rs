@@ -338,13 +338,9 @@ fn panel<DB: DrawingBackend>(
         ))?
         .label(p.name)
         .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], VALUE));
-    chart.draw_series(s.t_days.iter().zip(&s.deviation).map(|(t, d)| {
-        let out = s
-            .t_days
-            .iter()
-            .position(|x| x == t)
-            .is_some_and(|k| s.out_of_tolerance[k]);
-        let c = if out { TOLERANCE } else { VALUE };
+    let nights = s.t_days.iter().zip(&s.deviation).zip(&s.out_of_tolerance);
+    chart.draw_series(nights.map(|((t, d), out)| {
+        let c = if *out { TOLERANCE } else { VALUE };
         Circle::new((*t, *d), if compact { 2 } else { 3 }, c.filled())
     }))?;
     if !compact {
