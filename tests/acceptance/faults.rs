@@ -68,6 +68,17 @@ fn set_cell(dir: &Path, row: usize, col: usize, value: &str) {
     });
 }
 
+/// Gives each pose the image of `sub` that the next pose had (the last gets the first's).
+fn rotate(dir: &Path, sub: &str) {
+    let imgs = images(dir, sub);
+    let tmp = dir.join("rotated.png");
+    std::fs::copy(&imgs[0], &tmp).expect("copy");
+    for k in 0..imgs.len() - 1 {
+        std::fs::copy(&imgs[k + 1], &imgs[k]).expect("copy");
+    }
+    std::fs::rename(&tmp, imgs.last().expect("an image")).expect("move");
+}
+
 /// A flat grey image of the session's size in place of `path`.
 fn blank(path: &Path) {
     let img = image::open(path).expect("decode").to_luma8();
@@ -208,26 +219,13 @@ const CASES: &[Case] = &[
     ("swapped-stripes", "", "contradict", |d| {
         // Each pose's stripe image is the next pose's: every stripe lands on the wrong board
         // plane, and the laser plane through them is nonsense.
-        let stripe = images(d, "stripe");
-        let tmp = d.join("first-stripe.png");
-        std::fs::copy(&stripe[0], &tmp).expect("copy");
-        for k in 0..stripe.len() - 1 {
-            std::fs::copy(&stripe[k + 1], &stripe[k]).expect("copy");
-        }
-        std::fs::rename(&tmp, stripe.last().expect("a stripe image")).expect("move");
+        rotate(d, "stripe");
     }),
     ("swapped-boards", "", "mismatched", |d| {
         // Each pose's board and stripe images are the next pose's: the robot's poses and the
         // images disagree by far more than any robot's inaccuracy.
-        for sub in ["board", "stripe"] {
-            let imgs = images(d, sub);
-            let tmp = d.join("first.png");
-            std::fs::copy(&imgs[0], &tmp).expect("copy");
-            for k in 0..imgs.len() - 1 {
-                std::fs::copy(&imgs[k + 1], &imgs[k]).expect("copy");
-            }
-            std::fs::rename(&tmp, imgs.last().expect("an image")).expect("move");
-        }
+        rotate(d, "board");
+        rotate(d, "stripe");
     }),
     ("sphere-out-of-view", "", "scan", |d| {
         for img in images(d, "scan") {

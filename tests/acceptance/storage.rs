@@ -15,20 +15,25 @@ use crate::run_in_process;
 /// A mount that is undone when dropped (also when the test panics).
 struct Mount(PathBuf);
 
+/// `mount ARGS… AT`, which must succeed.
+fn mount(args: &[&str], at: &Path) {
+    let o = Command::new("mount")
+        .args(args)
+        .arg(at)
+        .output()
+        .expect("run mount");
+    assert!(
+        o.status.success(),
+        "this test needs to mount ({args:?} at {}), which needs root: {}",
+        at.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 impl Mount {
     fn run(args: &[&str], at: &Path) -> Self {
         std::fs::create_dir_all(at).expect("mount point");
-        let o = Command::new("mount")
-            .args(args)
-            .arg(at)
-            .output()
-            .expect("run mount");
-        assert!(
-            o.status.success(),
-            "this test needs to mount ({args:?} at {}), which needs root: {}",
-            at.display(),
-            String::from_utf8_lossy(&o.stderr)
-        );
+        mount(args, at);
         Mount(at.to_path_buf())
     }
 
@@ -40,16 +45,7 @@ impl Mount {
     /// `src` seen read-only at `at`.
     fn read_only(src: &Path, at: &Path) -> Self {
         let m = Self::run(&["--bind", src.to_str().expect("utf-8")], at);
-        let o = Command::new("mount")
-            .args(["-o", "remount,bind,ro"])
-            .arg(at)
-            .output()
-            .expect("remount");
-        assert!(
-            o.status.success(),
-            "remount ro: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        mount(&["-o", "remount,bind,ro"], at);
         m
     }
 }
