@@ -48,7 +48,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0.0)]
     pub encoder_sigma_deg: f64,
     /// True θ0 minus written θ0, six comma-separated values in degrees.
-    #[arg(long, value_delimiter = ',', num_args = 6)]
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     pub theta0_error_deg: Option<Vec<f64>>,
     /// Image bit depth: 8 or 16.
     #[arg(long, default_value_t = 8)]
@@ -90,7 +90,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     opts.pixel_sigma = a.pixel_sigma;
     opts.encoder_sigma_deg = a.encoder_sigma_deg;
     if let Some(t) = &a.theta0_error_deg {
-        opts.theta0_error_deg = std::array::from_fn(|i| t[i]);
+        opts.theta0_error_deg = t.as_slice().try_into().map_err(|_| {
+            anyhow::anyhow!(
+                "--theta0-error-deg needs six comma-separated values (degrees), got {}",
+                t.len()
+            )
+        })?;
     }
     opts.bits = a.bits;
     opts.variant = match a.variant {
