@@ -114,6 +114,7 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
         views: &cal.views,
         stripes: &cal.stripes,
         robot: Some(robot),
+        joints: None,
     };
     let bound = joint_refine::bound(
         obs,

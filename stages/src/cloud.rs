@@ -136,6 +136,8 @@ pub fn points(
     };
     let (normal, d_mm) = r.plane.ok_or_else(|| missing("laser plane"))?;
     let hand_eye = r.hand_eye.ok_or_else(|| missing("hand–eye transform"))?;
+    // The scan goes through the corrected kinematics when the calibration estimated θ0.
+    let correction = r.kinematics.as_ref().map(|k| k.theta0_model_deg());
     let mut cloud = crate::flow::PointCloud {
         frames: centres.by_index.len(),
         frames_without_stripe: Vec::new(),
@@ -144,13 +146,12 @@ pub fn points(
     for (&frame, c) in &centres.by_index {
         match c {
             Ok(pixels) => {
-                let t = robot
-                    .0
-                    .get(&frame)
-                    .ok_or_else(|| crate::Error::Degenerate {
+                let t = robot.pose(frame, correction.as_ref()).ok_or_else(|| {
+                    crate::Error::Degenerate {
                         stage: "cloud",
                         reason: format!("scan frame {frame} has no robot pose"),
-                    })?;
+                    }
+                })?;
                 cloud.points.push(<Cloud as crate::stage::Stage>::run(
                     params,
                     Input {
@@ -160,7 +161,7 @@ pub fn points(
                         normal: &normal,
                         d_mm,
                         hand_eye: &hand_eye,
-                        pose_base_flange: t,
+                        pose_base_flange: &t,
                     },
                 )?);
             }

@@ -25,7 +25,8 @@ use crate::decode::{self, Decoded};
 use crate::extrinsics::ViewObs;
 use crate::geometry::Iso3;
 use crate::intrinsics::Estimate;
-use crate::session::Session;
+use crate::kinematics::DhChain;
+use crate::session::{RobotPose, Session};
 use crate::stage::Port;
 use crate::{Error, Result};
 
@@ -108,9 +109,22 @@ impl StripeCentres {
 #[derive(Debug, Clone)]
 pub struct Poses(pub Vec<Iso3>);
 
-/// The robot's T_B←H by pose or scan-frame index.
+/// The robot's T_B←H by pose or scan-frame index, and, for a joint-column session, the
+/// encoder readings and the nominal DH table it was computed with.
 #[derive(Debug, Clone)]
-pub struct RobotPoses(pub BTreeMap<usize, Iso3>);
+pub struct RobotPoses {
+    /// T_B←H through the nominal table (or as the controller exported it).
+    pub pose_base_flange: BTreeMap<usize, Iso3>,
+    pub joints: Option<JointReadings>,
+}
+
+/// Raw encoder readings (degrees) by pose or frame index, with the table written in
+/// session.yaml: what a kinematic correction re-evaluates.
+#[derive(Debug, Clone)]
+pub struct JointReadings {
+    pub chain: DhChain,
+    pub encoder_deg: BTreeMap<usize, [f64; 6]>,
+}
 
 impl RobotPoses {
     /// T_B←H of each view, or the error naming the first pose without one.
@@ -118,7 +132,7 @@ impl RobotPoses {
         views
             .iter()
             .map(|v| {
-                self.0
+                self.pose_base_flange
                     .get(&v.pose)
                     .copied()
                     .ok_or_else(|| Error::Degenerate {
@@ -127,6 +141,28 @@ impl RobotPoses {
                     })
             })
             .collect()
+    }
+
+    /// The encoder readings of each view, when the session has joint columns for all of them.
+    pub fn joints_for_views(&self, views: &[ViewObs]) -> Option<Vec<[f64; 6]>> {
+        let j = self.joints.as_ref()?;
+        views
+            .iter()
+            .map(|v| j.encoder_deg.get(&v.pose).copied())
+            .collect()
+    }
+
+    /// T_B←H of pose or frame `index` with the θ0 corrections `theta0_correction_deg` (true θ0
+    /// minus the written one) applied to the nominal table; without a correction, or for a
+    /// session without joint columns, the stored pose.
+    pub fn pose(&self, index: usize, theta0_correction_deg: Option<&[f64; 6]>) -> Option<Iso3> {
+        match (theta0_correction_deg, &self.joints) {
+            (Some(c), Some(j)) => {
+                let q = j.encoder_deg.get(&index)?;
+                Some(j.chain.with_theta0_offsets(c).pose_base_flange(q))
+            }
+            _ => self.pose_base_flange.get(&index).copied(),
+        }
     }
 }
 
@@ -228,6 +264,19 @@ impl Source {
                     .map(|t| (p.index, t))
             })
             .collect();
+        let chain = session.meta.robot.as_ref().and_then(|r| r.dh);
+        let readings = |rows: &mut dyn Iterator<Item = (usize, Option<&RobotPose>)>| {
+            let encoder_deg: BTreeMap<usize, [f64; 6]> = rows
+                .filter_map(|(i, r)| match r {
+                    Some(RobotPose::Joints(q)) => Some((i, *q)),
+                    _ => None,
+                })
+                .collect();
+            chain
+                .filter(|_| !encoder_deg.is_empty())
+                .map(|chain| JointReadings { chain, encoder_deg })
+        };
+        let pose_joints = readings(&mut session.poses.iter().map(|p| (p.index, p.robot.as_ref())));
         let scan = session.scan.as_ref().filter(|f| !f.is_empty());
         Self {
             board_images,
@@ -239,14 +288,16 @@ impl Source {
                 role: "scan",
                 items: frames.iter().map(|f| (f.index, f.image.clone())).collect(),
             }),
-            robot: (session.meta.robot.is_some() && !robot.is_empty()).then_some(RobotPoses(robot)),
-            scan_robot: scan.map(|frames| {
-                RobotPoses(
-                    frames
-                        .iter()
-                        .filter_map(|f| session.pose_base_flange(&f.robot).map(|t| (f.index, t)))
-                        .collect(),
-                )
+            robot: (session.meta.robot.is_some() && !robot.is_empty()).then_some(RobotPoses {
+                pose_base_flange: robot,
+                joints: pose_joints,
+            }),
+            scan_robot: scan.map(|frames| RobotPoses {
+                pose_base_flange: frames
+                    .iter()
+                    .filter_map(|f| session.pose_base_flange(&f.robot).map(|t| (f.index, t)))
+                    .collect(),
+                joints: readings(&mut frames.iter().map(|f| (f.index, Some(&f.robot)))),
             }),
         }
     }

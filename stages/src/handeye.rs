@@ -284,6 +284,8 @@ pub struct Output {
     pub robot_inaccurate: bool,
     /// Reprojection RMS through the robot with the image-refined X, Z, pixels.
     pub chain_rms_px: f64,
+    /// The `max_rms_ratio` it was judged by.
+    pub max_rms_ratio: f64,
 }
 
 impl crate::stage::Stage for HandEye {
@@ -299,6 +301,7 @@ impl crate::stage::Stage for HandEye {
             views: i.views,
             stripes: &no_stripes,
             robot: Some(i.robot),
+            joints: None,
         };
         let start = Start {
             camera: *i.camera,
@@ -316,6 +319,7 @@ impl crate::stage::Stage for HandEye {
                 refined,
                 robot_inaccurate: false,
                 chain_rms_px,
+                max_rms_ratio: params.max_rms_ratio,
             });
         }
         let (x, z, cov) = refine_pose_space(i.robot, i.poses, linear, i.board_centre_mm)?;
@@ -345,6 +349,7 @@ impl crate::stage::Stage for HandEye {
             refined: r,
             robot_inaccurate: true,
             chain_rms_px,
+            max_rms_ratio: params.max_rms_ratio,
         })
     }
 }

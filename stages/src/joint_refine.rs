@@ -15,6 +15,15 @@
 //! bias re-predicted, and the problem solved again until both settle; the covariance is
 //! `(JᵀWJ)⁻¹` at the final weights.
 //!
+//! With `kinematics: theta0` and the encoder readings of a joint-column session, the robot's
+//! poses are no longer taken as given: `T_i = FK(encoder_i; θ0 + c)` with six unknown
+//! corrections `c_j` (degrees, true θ0 minus the written one), each with a weak prior at zero.
+//! Before solving, the Jacobian says which of them the views can tell apart from the camera,
+//! X, Z and the plane ([`Identifiability`]): θ0_1 moves the whole robot about the base z axis,
+//! as a rotation of Z does, and θ0_6 turns the flange about its own z axis, as a rotation of X
+//! does, so those two are never identifiable; a pose set with too little motion loses others.
+//! What is not identifiable is held at the written table and reported as such, never fitted.
+//!
 //! [`crate::handeye`] uses the same problem with the camera fixed and no stripes.
 
 use nalgebra::{DMatrix, Point3, Vector2, Vector3};
@@ -23,6 +32,7 @@ use crate::camera::Camera;
 use crate::centroid_bias;
 use crate::extrinsics::ViewObs;
 use crate::geometry::Iso3;
+use crate::kinematics::DhChain;
 use crate::solve::lm::{self, Residuals};
 use crate::solve::params::{
     CAMERA_LEN, DistortionModel, NormalParam, POSE_LEN, PoseParam, camera_fixed, camera_from,
@@ -44,6 +54,16 @@ pub struct Params {
     /// exceeds this, pixels: it has converged to a model that its own images contradict
     /// (mismatched images, a wrong board description), and must not be reported as good.
     pub max_noise_px: f64,
+    /// Kinematic parameters estimated with the rest (joint-column sessions only).
+    pub kinematics: KinematicsModel,
+    /// Standard deviation of the weak prior that holds each θ0 correction near the written
+    /// table, degrees: far wider than what 20 poses determine (about 0.001°), so it only
+    /// steadies the solve and does not decide the estimate.
+    pub theta0_prior_sd_deg: f64,
+    /// A θ0 correction is identifiable when at least this fraction of its effect on the
+    /// observations is its own: the distance of its (scaled) Jacobian column from the span of
+    /// every other estimated parameter's. Below it the correction is held, not fitted.
+    pub min_independence: f64,
 }
 
 impl Default for Params {
@@ -53,8 +73,22 @@ impl Default for Params {
             centroid_bias: true,
             rounds: 3,
             max_noise_px: 5.0,
+            kinematics: KinematicsModel::Off,
+            theta0_prior_sd_deg: 0.1,
+            min_independence: 1e-3,
         }
     }
+}
+
+/// Which kinematic parameters `joint_refine` estimates.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Deserialize, schemars::JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum KinematicsModel {
+    /// The robot's poses through the written DH table, as given.
+    #[default]
+    Off,
+    /// The six encoder offsets θ0 (those the views can identify).
+    Theta0,
 }
 
 /// What the problem is started from.
@@ -79,6 +113,9 @@ pub struct Observations<'a> {
     pub stripes: &'a [Vec<Vector2<f64>>],
     /// T_i = T_B←H per view; `None` for a bench session.
     pub robot: Option<&'a [Iso3]>,
+    /// The written DH table and each view's encoder readings (degrees), for a kinematic
+    /// correction; `None` when the session has flange poses or no robot.
+    pub joints: Option<(&'a DhChain, &'a [[f64; 6]])>,
 }
 
 /// The refined calibration and its covariance.
@@ -115,6 +152,71 @@ pub struct Refined {
     /// Reprojection RMS per view and overall, pixels (bias-corrected centroids).
     pub view_rms_px: Vec<f64>,
     pub rms_px: f64,
+    /// The θ0 corrections, when `kinematics` was on and the session had joint readings.
+    pub kinematics: Option<KinematicFit>,
+}
+
+/// The estimated encoder offsets and what could not be estimated.
+#[derive(Debug, Clone)]
+pub struct KinematicFit {
+    /// The table as written in session.yaml.
+    pub written: DhChain,
+    /// True θ0 minus the written θ0 per joint, degrees; `None` where not identifiable.
+    pub theta0_correction_deg: [Option<f64>; 6],
+    pub theta0_correction_sd_deg: [Option<f64>; 6],
+    /// Covariance of the six corrections, degrees² (zero rows and columns where held).
+    pub cov_deg2: DMatrix<f64>,
+    /// Where the six corrections sit in [`Refined::full_cov`] (`None` when they come from the
+    /// pose-space fit, whose covariance is `cov_deg2` alone).
+    pub index: Option<usize>,
+    pub identifiability: Identifiability,
+    /// The encoders' noise estimated from the per-view joint corrections, degrees (`None`
+    /// when the readings were taken as exact).
+    pub encoder_sigma_deg: Option<f64>,
+}
+
+impl KinematicFit {
+    /// The corrections the model uses: the estimate, 0 where held at the written table.
+    pub fn theta0_model_deg(&self) -> [f64; 6] {
+        self.theta0_correction_deg.map(|c| c.unwrap_or(0.0))
+    }
+
+    /// The corrected table.
+    pub fn chain(&self) -> DhChain {
+        self.written.with_theta0_offsets(&self.theta0_model_deg())
+    }
+}
+
+/// What the views can determine, from the Jacobian of every observation at the start, each
+/// column scaled to unit length (so that units do not matter).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Identifiability {
+    /// Numerical rank of the scaled Jacobian with all six θ0 free, and its number of columns.
+    pub rank_all_free: usize,
+    pub params_all_free: usize,
+    /// Condition number (largest over smallest singular value) of the scaled Jacobian of
+    /// what is estimated, after the unidentifiable corrections are held.
+    pub condition: f64,
+    /// The threshold used (`min_independence`).
+    pub min_independence: f64,
+    pub joints: Vec<JointIdentifiability>,
+}
+
+/// One joint's θ0 correction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointIdentifiability {
+    /// 1 … 6.
+    pub joint: usize,
+    pub identifiable: bool,
+    /// The fraction of its effect on the observations that no combination of the other
+    /// estimated parameters reproduces: 1 independent, 0 indistinguishable.
+    pub independence: f64,
+    /// The estimated parameter whose effect is most alike (|cosine| of the scaled Jacobian
+    /// columns), and that cosine with its sign; after the fit, for an estimated correction,
+    /// its correlation coefficient in the covariance instead.
+    pub most_like: Option<(String, f64)>,
+    /// Why it is held, for one that is not identifiable.
+    pub reason: Option<String>,
 }
 
 /// Where each unknown sits in the parameter vector.
@@ -123,6 +225,8 @@ struct Layout {
     n_views: usize,
     robot: bool,
     plane: bool,
+    /// Six θ0 corrections after everything else.
+    kin: bool,
 }
 
 impl Layout {
@@ -142,9 +246,50 @@ impl Layout {
             CAMERA_LEN + POSE_LEN * self.n_views
         }
     }
-    fn len(&self) -> usize {
+    fn kin(&self) -> usize {
         self.plane() + if self.plane { 3 } else { 0 }
     }
+    fn len(&self) -> usize {
+        self.kin() + if self.kin { 6 } else { 0 }
+    }
+
+    /// A readable name of parameter `j`.
+    fn name(&self, j: usize) -> String {
+        const CAM: [&str; CAMERA_LEN] = ["fu", "fv", "u0", "v0", "k1", "k2", "p1", "p2"];
+        const POSE: [&str; POSE_LEN] = [
+            "rotation about x",
+            "rotation about y",
+            "rotation about z",
+            "x translation",
+            "y translation",
+            "z translation",
+        ];
+        if j < CAMERA_LEN {
+            return CAM[j].to_string();
+        }
+        if self.kin && j >= self.kin() {
+            return format!("θ0_{}", j - self.kin() + 1);
+        }
+        if self.plane && j >= self.plane() {
+            return ["plane tilt a", "plane tilt b", "plane d"][j - self.plane()].to_string();
+        }
+        let k = j - CAMERA_LEN;
+        if self.robot {
+            let which = if k < POSE_LEN { "X" } else { "Z" };
+            format!("{which} {}", POSE[k % POSE_LEN])
+        } else {
+            format!("view {} pose {}", k / POSE_LEN, POSE[k % POSE_LEN])
+        }
+    }
+}
+
+/// What a residual block observes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Circle,
+    Stripe,
+    /// The weak prior of θ0 correction `j` (0-based).
+    Prior(usize),
 }
 
 struct Problem<'a> {
@@ -156,11 +301,12 @@ struct Problem<'a> {
     zp: PoseParam,
     posep: Vec<PoseParam>,
     np: NormalParam,
-    /// Block → (view, index, is_stripe).
-    blocks: Vec<(usize, usize, bool)>,
+    /// Block → (view, index, kind).
+    blocks: Vec<(usize, usize, Kind)>,
     block_params: Vec<Vec<usize>>,
     sigma_circle: f64,
     sigma_stripe: f64,
+    theta0_prior_sd_deg: f64,
 }
 
 impl Problem<'_> {
@@ -169,7 +315,14 @@ impl Problem<'_> {
         if l.robot {
             let xx = self.xp.pose(&x[l.x()..l.x() + POSE_LEN]);
             let zz = self.zp.pose(&x[l.z()..l.z() + POSE_LEN]);
-            let t = self.obs.robot.map(|r| r[v]).unwrap_or_else(Iso3::identity);
+            let t = match self.obs.joints {
+                Some((chain, q)) if l.kin => {
+                    let k = l.kin();
+                    let c = [x[k], x[k + 1], x[k + 2], x[k + 3], x[k + 4], x[k + 5]];
+                    chain.with_theta0_offsets(&c).pose_base_flange(&q[v])
+                }
+                _ => self.obs.robot.map(|r| r[v]).unwrap_or_else(Iso3::identity),
+            };
             xx.inverse() * t.inverse() * zz
         } else {
             let o = l.pose(v);
@@ -221,13 +374,21 @@ impl Residuals for Problem<'_> {
         &self.block_params[b]
     }
     fn block_len(&self, b: usize) -> usize {
-        if self.blocks[b].2 { 1 } else { 2 }
+        if self.blocks[b].2 == Kind::Circle {
+            2
+        } else {
+            1
+        }
     }
     fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
-        let (v, k, stripe) = self.blocks[b];
+        let (v, k, kind) = self.blocks[b];
+        if let Kind::Prior(j) = kind {
+            out[0] = x[self.layout.kin() + j] / self.theta0_prior_sd_deg;
+            return;
+        }
         let cam = camera_from(&x[..CAMERA_LEN]);
         let pose = self.pose(x, v);
-        if stripe {
+        if kind == Kind::Stripe {
             let (n, d) = self.plane(x);
             let q = self.obs.stripes[v][k];
             out[0] = stripe_residual(&cam, &pose, &n, d, q).unwrap_or(f64::NAN) / self.sigma_stripe;
@@ -274,10 +435,20 @@ fn build<'a>(
         ));
     }
     let use_plane = start.plane.is_some() && obs.stripes.iter().any(|s| !s.is_empty());
+    let kin = params.kinematics == KinematicsModel::Theta0 && robot && obs.joints.is_some();
+    if let Some((_, q)) = obs.joints.filter(|_| kin)
+        && q.len() != n_views
+    {
+        return Err(degenerate(
+            stage,
+            format!("{} views but {} sets of encoder readings", n_views, q.len()),
+        ));
+    }
     let layout = Layout {
         n_views,
         robot,
         plane: use_plane,
+        kin,
     };
     let (xp, xx) = PoseParam::new(&start.hand_eye.unwrap_or_else(Iso3::identity));
     let (zp, zx) = PoseParam::new(&start.robot_world.unwrap_or_else(Iso3::identity));
@@ -298,26 +469,35 @@ fn build<'a>(
     if use_plane {
         x0.extend_from_slice(&[0.0, 0.0, d0]);
     }
+    if kin {
+        x0.extend_from_slice(&[0.0; 6]);
+    }
     let mut blocks = Vec::new();
     let mut block_params = Vec::new();
     let cam_idx: Vec<usize> = (0..CAMERA_LEN).collect();
     for v in 0..n_views {
         let mut pose_idx: Vec<usize> = if robot {
-            (layout.x()..layout.x() + 2 * POSE_LEN).collect()
+            (layout.x()..layout.x() + 2 * POSE_LEN)
+                .chain(if kin {
+                    layout.kin()..layout.len()
+                } else {
+                    0..0
+                })
+                .collect()
         } else {
             (layout.pose(v)..layout.pose(v) + POSE_LEN).collect()
         };
         let mut base = cam_idx.clone();
         base.append(&mut pose_idx);
         for k in 0..obs.views[v].world_mm.len() {
-            blocks.push((v, k, false));
+            blocks.push((v, k, Kind::Circle));
             block_params.push(base.clone());
         }
         if use_plane {
             let mut sp = base.clone();
             sp.extend(layout.plane()..layout.plane() + 3);
             for k in 0..obs.stripes.get(v).map_or(0, Vec::len) {
-                blocks.push((v, k, true));
+                blocks.push((v, k, Kind::Stripe));
                 block_params.push(sp.clone());
             }
         }
@@ -339,6 +519,7 @@ fn build<'a>(
         block_params,
         sigma_circle: 0.1,
         sigma_stripe: 0.1,
+        theta0_prior_sd_deg: params.theta0_prior_sd_deg,
     };
     Ok((problem, x0, fixed))
 }
@@ -413,8 +594,22 @@ pub fn refine(
 ) -> Result<Refined> {
     let n_views = obs.views.len();
     let robot = obs.robot.is_some();
-    let (mut problem, x0, fixed) = build(obs, start, params, fix_camera, stage)?;
+    let (mut problem, x0, mut fixed) = build(obs, start, params, fix_camera, stage)?;
     let use_plane = problem.layout.plane;
+    let identifiability = if problem.layout.kin {
+        let k0 = problem.layout.kin();
+        let id = identify(&problem, &x0, &mut fixed, params.min_independence);
+        // Weak priors at the written table on the corrections that are estimated.
+        for j in 0..6 {
+            if !fixed[k0 + j] {
+                problem.blocks.push((0, 0, Kind::Prior(j)));
+                problem.block_params.push(vec![k0 + j]);
+            }
+        }
+        Some(id)
+    } else {
+        None
+    };
     let mut x = x0;
     for _round in 0..params.rounds.max(1) {
         if params.centroid_bias {
@@ -437,12 +632,16 @@ pub fn refine(
         for b in 0..problem.blocks.len() {
             let len = problem.block_len(b);
             problem.eval(b, &x, &mut buf[..len]);
-            if problem.blocks[b].2 {
-                ssr_s += buf[0] * buf[0] * problem.sigma_stripe.powi(2);
-                n_s += 1;
-            } else {
-                ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * problem.sigma_circle.powi(2);
-                n_c += 2;
+            match problem.blocks[b].2 {
+                Kind::Stripe => {
+                    ssr_s += buf[0] * buf[0] * problem.sigma_stripe.powi(2);
+                    n_s += 1;
+                }
+                Kind::Circle => {
+                    ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * problem.sigma_circle.powi(2);
+                    n_c += 2;
+                }
+                Kind::Prior(_) => {}
             }
         }
         let n_total = (n_c + n_s) as f64;
@@ -510,6 +709,34 @@ pub fn refine(
     };
     let (view_rms_px, rms_px) =
         crate::extrinsics::reprojection_rms(&camera, &poses, obs.views, &problem.circles);
+    let kinematics = match (identifiability, obs.joints) {
+        (Some(mut id), Some((written, _))) => {
+            let k0 = problem.layout.kin();
+            let held = |j: usize| fixed[k0 + j];
+            for (j, ji) in id.joints.iter_mut().enumerate() {
+                if held(j) {
+                    continue;
+                }
+                // The estimated parameter it is most correlated with, in the covariance.
+                let a = k0 + j;
+                ji.most_like = (0..n)
+                    .filter(|&b| b != a && cov[(b, b)] > 0.0 && cov[(a, a)] > 0.0)
+                    .map(|b| (b, cov[(a, b)] / (cov[(a, a)] * cov[(b, b)]).sqrt()))
+                    .max_by(|p, q| p.1.abs().total_cmp(&q.1.abs()))
+                    .map(|(b, r)| (problem.layout.name(b), r));
+            }
+            Some(KinematicFit {
+                written: *written,
+                theta0_correction_deg: std::array::from_fn(|j| (!held(j)).then(|| x[k0 + j])),
+                theta0_correction_sd_deg: std::array::from_fn(|j| (!held(j)).then(|| sd(k0 + j))),
+                cov_deg2: cov.view((k0, k0), (6, 6)).into_owned(),
+                index: Some(k0),
+                identifiability: id,
+                encoder_sigma_deg: None,
+            })
+        }
+        _ => None,
+    };
     Ok(Refined {
         camera,
         hand_eye,
@@ -531,7 +758,234 @@ pub fn refine(
         stripe_sigma_px: use_plane.then_some(problem.sigma_stripe),
         view_rms_px,
         rms_px,
+        kinematics,
     })
+}
+
+/// Which θ0 corrections the views of `obs` (with encoder readings) determine, at `start`, and
+/// which are held (`true`).
+pub fn identifiability(
+    obs: Observations<'_>,
+    start: &Start,
+    params: &Params,
+) -> Result<(Identifiability, [bool; 6])> {
+    let params = Params {
+        kinematics: KinematicsModel::Theta0,
+        ..params.clone()
+    };
+    let (problem, x0, mut fixed) = build(obs, start, &params, false, "joint_refine")?;
+    if !problem.layout.kin {
+        return Err(degenerate(
+            "joint_refine",
+            "θ0 needs a robot session with encoder readings",
+        ));
+    }
+    let id = identify(&problem, &x0, &mut fixed, params.min_independence);
+    let k0 = problem.layout.kin();
+    Ok((id, std::array::from_fn(|j| fixed[k0 + j])))
+}
+
+/// Decides which θ0 corrections the observations determine, from the Jacobian at `x`, and
+/// holds the others (`fixed`). Greedy: the correction with the least independent effect is
+/// held while it is below `min_independence`, then the rest are measured again without it.
+fn identify(
+    problem: &Problem<'_>,
+    x: &[f64],
+    fixed: &mut [bool],
+    min_independence: f64,
+) -> Identifiability {
+    let l = problem.layout;
+    let (info, free) = lm::information(problem, x, fixed);
+    let n = free.len();
+    // Unit-length columns: the Gram matrix of the scaled Jacobian, i.e. cosines.
+    let d: Vec<f64> = (0..n).map(|k| info[(k, k)].max(0.0).sqrt()).collect();
+    let gram = DMatrix::from_fn(n, n, |i, j| {
+        if d[i] > 0.0 && d[j] > 0.0 {
+            info[(i, j)] / (d[i] * d[j])
+        } else {
+            0.0
+        }
+    });
+    let kin_slot: Vec<usize> = (0..6)
+        .filter_map(|j| free.iter().position(|&f| f == l.kin() + j))
+        .collect();
+    let rank = |active: &[bool]| {
+        let idx: Vec<usize> = (0..n).filter(|&k| active[k]).collect();
+        let sub = DMatrix::from_fn(idx.len(), idx.len(), |a, b| gram[(idx[a], idx[b])]);
+        sub.symmetric_eigenvalues()
+    };
+    let mut active = vec![true; n];
+    let eig = rank(&active);
+    let max = eig.max();
+    let rank_all_free = eig.iter().filter(|&&e| e > 1e-12 * max).count();
+    let mut independence = [0.0; 6];
+    loop {
+        let mut worst: Option<(usize, f64)> = None;
+        for &k in kin_slot.iter().filter(|&&k| active[k]) {
+            let rho = independent_part(&gram, &active, k);
+            independence[free[k] - l.kin()] = rho;
+            if worst.is_none_or(|w| rho < w.1) {
+                worst = Some((k, rho));
+            }
+        }
+        match worst {
+            Some((k, rho)) if rho < min_independence => active[k] = false,
+            _ => break,
+        }
+    }
+    let eig = rank(&active);
+    let condition = (eig.max() / eig.min().max(f64::MIN_POSITIVE))
+        .max(0.0)
+        .sqrt();
+    let joints = (0..6)
+        .map(|j| {
+            let Some(&k) = kin_slot.iter().find(|&&k| free[k] == l.kin() + j) else {
+                return JointIdentifiability {
+                    joint: j + 1,
+                    identifiable: false,
+                    independence: 0.0,
+                    most_like: None,
+                    reason: Some("held by the configuration".into()),
+                };
+            };
+            let most_like = (0..n)
+                .filter(|&b| b != k && active[b])
+                .max_by(|&p, &q| gram[(k, p)].abs().total_cmp(&gram[(k, q)].abs()))
+                .map(|b| (l.name(free[b]), gram[(k, b)]));
+            let identifiable = active[k];
+            let rho = independence[j];
+            let reason = (!identifiable).then(|| {
+                let like = most_like
+                    .as_ref()
+                    .map(|(name, c)| format!(", most like {name} (cosine {c:+.4})"))
+                    .unwrap_or_default();
+                format!(
+                    "θ0_{}: the other parameters reproduce its effect on the images but for a fraction {rho:.1e} (below {min_independence}){like}; held at the written table",
+                    j + 1
+                )
+            });
+            if !identifiable {
+                fixed[free[k]] = true;
+            }
+            JointIdentifiability {
+                joint: j + 1,
+                identifiable,
+                independence: rho,
+                most_like,
+                reason,
+            }
+        })
+        .collect();
+    Identifiability {
+        rank_all_free,
+        params_all_free: n,
+        condition,
+        min_independence,
+        joints,
+    }
+}
+
+/// `√(1 − R²)` of unit column `k` on the other active columns of the Gram matrix `gram`:
+/// the length of what remains of it after projection onto their span (pseudo-inverse, so a
+/// degenerate set of others is handled).
+fn independent_part(gram: &DMatrix<f64>, active: &[bool], k: usize) -> f64 {
+    let others: Vec<usize> = (0..gram.nrows()).filter(|&b| b != k && active[b]).collect();
+    let m = others.len();
+    let s_oo = DMatrix::from_fn(m, m, |a, b| gram[(others[a], others[b])]);
+    let s_ok = nalgebra::DVector::from_fn(m, |a, _| gram[(others[a], k)]);
+    let eig = s_oo.symmetric_eigen();
+    let max = eig.eigenvalues.max();
+    let mut proj = 0.0;
+    for (e, v) in eig.eigenvalues.iter().zip(eig.eigenvectors.column_iter()) {
+        if *e > 1e-12 * max {
+            proj += v.dot(&s_ok).powi(2) / e;
+        }
+    }
+    (gram[(k, k)] - proj).max(0.0).sqrt()
+}
+
+/// The calibration with θ0 estimated. The camera, the plane and each view's pose come from
+/// the images alone first; X, Z and the identifiable corrections are fitted to those poses in
+/// pose space with the encoders' noise estimated ([`crate::kinematics_fit`]). If the corrected
+/// robot then agrees with the images within their noise (χ² per degree of freedom of the exact
+/// readings within `max_rms_ratio²` of 1), the one-stage model with θ0 gives the final
+/// calibration; otherwise the encoder noise dominates and the pose-space result stands, with
+/// the camera and plane from the images alone.
+fn kinematic(
+    obs: &Observations<'_>,
+    start: &Start,
+    h: &crate::handeye::Output,
+    params: &Params,
+    warnings: &mut Vec<String>,
+) -> Result<Refined> {
+    let Some((chain, q)) = obs.joints else {
+        return Err(degenerate("joint_refine", "θ0 needs encoder readings"));
+    };
+    let bench_obs = Observations {
+        robot: None,
+        joints: None,
+        ..*obs
+    };
+    let mut bench = refine(bench_obs, start, params, false, "joint_refine")?;
+    let xz = (
+        h.refined.hand_eye.unwrap_or_else(Iso3::identity),
+        h.refined.robot_world.unwrap_or_else(Iso3::identity),
+    );
+    let id_start = Start {
+        camera: bench.camera,
+        hand_eye: Some(xz.0),
+        robot_world: Some(xz.1),
+        poses: bench.poses.clone(),
+        plane: bench.plane,
+    };
+    let (id, held) = identifiability(*obs, &id_start, params)?;
+    let view_cov: Vec<nalgebra::Matrix6<f64>> = (0..bench.poses.len())
+        .map(|v| {
+            let o = CAMERA_LEN + POSE_LEN * v;
+            nalgebra::Matrix6::from_fn(|a, b| bench.full_cov[(o + a, o + b)])
+        })
+        .collect();
+    let ps = crate::kinematics_fit::fit(chain, q, &bench.poses, &view_cov, xz, held)?;
+    let limit = h.max_rms_ratio * h.max_rms_ratio;
+    if ps.exact_chi2_per_dof <= limit {
+        let start = Start {
+            hand_eye: Some(ps.hand_eye),
+            robot_world: Some(ps.robot_world),
+            camera: bench.camera,
+            plane: bench.plane,
+            poses: bench.poses.clone(),
+        };
+        let mut r = refine(*obs, &start, params, false, "joint_refine")?;
+        if let Some(k) = &mut r.kinematics {
+            k.encoder_sigma_deg = Some(ps.encoder_sigma_deg);
+        }
+        return Ok(r);
+    }
+    warnings.push(format!(
+        "joint_refine: the encoders' noise (estimated {:.4}°) moves the views {:.1}× beyond the images' own noise even with θ0 corrected, so the camera and laser plane come from the images alone and X, Z and θ0 from the views' poses with that noise modelled",
+        ps.encoder_sigma_deg,
+        ps.exact_chi2_per_dof.sqrt()
+    ));
+    let sd = |k: usize| ps.cov[(k, k)].max(0.0).sqrt();
+    let six = |o: usize| -> [f64; 6] { std::array::from_fn(|k| sd(o + k)) };
+    bench.hand_eye = Some(ps.hand_eye);
+    bench.robot_world = Some(ps.robot_world);
+    bench.hand_eye_sd = Some(six(0));
+    bench.robot_world_sd = Some(six(6));
+    bench.hand_eye_cov = Some(ps.cov.view((0, 0), (12, 12)).into_owned());
+    bench.x_index = None;
+    bench.kinematics = Some(KinematicFit {
+        written: *chain,
+        theta0_correction_deg: std::array::from_fn(|j| {
+            (!held[j]).then_some(ps.theta0_correction_deg[j])
+        }),
+        theta0_correction_sd_deg: std::array::from_fn(|j| (!held[j]).then(|| sd(12 + j))),
+        cov_deg2: ps.cov.view((12, 12), (6, 6)).into_owned(),
+        index: None,
+        identifiability: id,
+        encoder_sigma_deg: Some(ps.encoder_sigma_deg),
+    });
+    Ok(bench)
 }
 
 /// The quality gate: image noise far above what a camera gives means the model is wrong.
@@ -650,6 +1104,16 @@ pub fn calibration(
         (Some(r), Some(h)) => (Some(r.for_views(views, "joint_refine")?), Some(h)),
         _ => (None, None),
     };
+    let kinematics = params.kinematics != KinematicsModel::Off;
+    let joints = s
+        .robot
+        .filter(|_| kinematics && hand_eye.is_some())
+        .and_then(|r| Some((r.joints.as_ref()?.chain, r.joints_for_views(views)?)));
+    if kinematics && joints.is_none() {
+        warnings.push(
+            "joint_refine: kinematics is on, but the session has no encoder readings for every view (flange poses, or no robot): θ0 is not estimated".into(),
+        );
+    }
     let start = Start {
         camera: s.camera.camera,
         hand_eye: hand_eye.and_then(|h| h.refined.hand_eye),
@@ -657,8 +1121,25 @@ pub fn calibration(
         poses: s.poses.0.clone(),
         plane: s.plane.map(|f| (f.normal, f.d_mm)),
     };
-    let robot_inaccurate = hand_eye.is_some_and(|h| h.robot_inaccurate);
+    let mut robot_inaccurate = hand_eye.is_some_and(|h| h.robot_inaccurate);
     let refined = match hand_eye {
+        // With the encoder offsets estimated, the one-stage model is the point: a robot that
+        // disagreed with the images through the written table may agree once corrected.
+        Some(h) if let Some((chain, q)) = &joints => {
+            robot_inaccurate = false;
+            kinematic(
+                &Observations {
+                    views,
+                    stripes: &stripes,
+                    robot: robot.as_deref(),
+                    joints: Some((chain, q.as_slice())),
+                },
+                &start,
+                h,
+                params,
+                &mut warnings,
+            )?
+        }
         Some(h) if h.robot_inaccurate => {
             warnings.push(format!(
                 "handeye: the robot's poses disagree with the images ({:.3} px RMS through the robot against {:.3} px for the camera alone); the camera and laser plane come from the images alone, X and Z are fitted in pose space, and the one-stage joint refinement is not used",
@@ -671,6 +1152,7 @@ pub fn calibration(
                     views,
                     stripes: &stripes,
                     robot: None,
+                    joints: None,
                 },
                 &start,
                 params,
@@ -690,6 +1172,7 @@ pub fn calibration(
                 views,
                 stripes: &stripes,
                 robot: robot.as_deref(),
+                joints: None,
             },
             &start,
             params,

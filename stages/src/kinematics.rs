@@ -61,6 +61,22 @@ impl DhChain {
         out
     }
 
+    /// Where θ0 errors on joints 1 and 6, which no view can tell from Z and X, end up. With
+    /// true errors `error_deg` (true θ0 minus written) on this written table, the true robot is
+    /// `T_true = L·T'·R`, T' the table with joints 2–5 corrected and 1 and 6 as written; so a
+    /// calibration through T' finds `Z' = L⁻¹·Z`, `X' = R·X`, and base-frame points `L⁻¹·p`.
+    /// Returns (L, R).
+    pub fn end_joint_gauge(&self, error_deg: &[f64; 6]) -> (Iso3, Iso3) {
+        let shifted = |row: &DhRow, e: f64| DhRow {
+            theta0_deg: row.theta0_deg + e,
+            ..*row
+        };
+        let (w1, w6) = (&self.rows[0], &self.rows[5]);
+        let l = shifted(w1, error_deg[0]).transform(0.0) * w1.transform(0.0).inverse();
+        let r = w6.transform(0.0).inverse() * shifted(w6, error_deg[5]).transform(0.0);
+        (l, r)
+    }
+
     /// Numerical inverse kinematics: encoder readings (degrees) whose flange pose is
     /// `pose_base_flange`, by Levenberg–Marquardt from each seed in turn; the first seed that
     /// converges wins, so order the seeds by preference (e.g. the previous pose first).

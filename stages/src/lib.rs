@@ -48,6 +48,7 @@ pub mod handeye;
 pub mod intrinsics;
 pub mod joint_refine;
 pub mod kinematics;
+pub mod kinematics_fit;
 pub mod laser_plane;
 pub mod registry;
 pub mod session;

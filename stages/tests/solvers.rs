@@ -251,6 +251,7 @@ fn handeye_exact_and_joint_refine_exact() {
         views: &v,
         stripes: &s,
         robot: Some(&robot),
+        joints: None,
     };
     let r = joint_refine::refine(
         obs,
@@ -408,4 +409,182 @@ fn sphere_fit_exact_with_table() {
     let e =
         sphere_fit::fit(&pts[..5], None, None, &sphere_fit::Params::default()).expect_err("few");
     assert!(e.to_string().contains("at least 10"), "{e}");
+}
+
+/// The HP3 table as written, and a chain with θ0 errors `e` (true θ0 minus written).
+fn hp3() -> robocal_stages::kinematics::DhChain {
+    let path = std::path::Path::new("../configs/robots/motoman-hp3.yaml");
+    let text = std::fs::read_to_string(path).expect("HP3 table");
+    robocal_stages::session::parse_robot(path, &text)
+        .expect("parses")
+        .dh
+        .expect("has a table")
+}
+
+/// A joint-column session on exact data: encoder readings spread about a generic
+/// configuration (joint `still`, if given, never moves), the true robot with θ0 errors
+/// `error_deg`, the board wherever the true chain puts it. Returns the written table, the
+/// readings, T_B←H through the written table, the true views A_i and the true Z.
+#[allow(clippy::type_complexity)]
+fn kinematic_session(
+    error_deg: [f64; 6],
+    still: Option<usize>,
+    n: usize,
+) -> (
+    robocal_stages::kinematics::DhChain,
+    Vec<[f64; 6]>,
+    Vec<Iso3>,
+    Vec<Iso3>,
+    Iso3,
+) {
+    let written = hp3();
+    let truth = written.with_theta0_offsets(&error_deg);
+    let theta_c = [10.0, 10.0, -20.0, 30.0, -60.0, 40.0];
+    let q_c: [f64; 6] = std::array::from_fn(|i| theta_c[i] + written.rows[i].theta0_deg);
+    // The camera looks straight down at the board centre from 110 mm in the central pose.
+    let centre = Vector3::new(4.0 * PITCH, 3.0 * PITCH, 0.0);
+    let a_c = Iso3::from_parts(
+        (Vector3::new(0.0, 0.0, 110.0) - centre).into(),
+        nalgebra::UnitQuaternion::identity(),
+    );
+    let z = truth.pose_base_flange(&q_c) * hand_eye() * a_c;
+    // Joints 1–3 move the camera far, the wrist turns it: ±2° and ±12°.
+    let span = [2.0, 2.0, 2.0, 12.0, 12.0, 12.0];
+    let mut joints = Vec::new();
+    for i in 0..n {
+        let q: [f64; 6] = std::array::from_fn(|j| {
+            let u = ((i * 6 + j) as f64 * 12.9898 + 78.233).sin() * 43758.5453;
+            let u = 2.0 * (u - u.floor()) - 1.0;
+            if still == Some(j + 1) {
+                q_c[j]
+            } else {
+                q_c[j] + span[j] * u
+            }
+        });
+        joints.push(q);
+    }
+    let robot = joints.iter().map(|q| written.pose_base_flange(q)).collect();
+    let views = joints
+        .iter()
+        .map(|q| hand_eye().inverse() * truth.pose_base_flange(q).inverse() * z)
+        .collect();
+    (written, joints, robot, views, z)
+}
+
+#[test]
+fn joint_refine_theta0_exact() {
+    let cam = camera();
+    let error = [0.03, -0.03, 0.02, -0.025, 0.03, -0.02];
+    let (written, joints, robot, poses, z) = kinematic_session(error, None, 20);
+    let v = views(&cam, &poses, true);
+    let s = stripes(&cam, &poses, plane());
+    let nudge = iso_from_rotvec(
+        Vector3::new(0.002, -0.001, 0.001),
+        Vector3::new(0.3, -0.2, 0.1),
+    );
+    let (n, d) = plane();
+    let start = Start {
+        camera: cam,
+        hand_eye: Some(hand_eye() * nudge),
+        robot_world: Some(nudge * z),
+        poses: poses.clone(),
+        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
+    };
+    let params = joint_refine::Params {
+        kinematics: joint_refine::KinematicsModel::Theta0,
+        ..Default::default()
+    };
+    let obs = Observations {
+        views: &v,
+        stripes: &s,
+        robot: Some(&robot),
+        joints: Some((&written, &joints)),
+    };
+    let r = joint_refine::refine(obs, &start, &params, false, "joint_refine").expect("refines");
+    let k = r.kinematics.as_ref().expect("kinematics estimated");
+    let id = &k.identifiability;
+    // θ0_1 is a rotation of Z about the base z axis, θ0_6 one of X about the flange's: held.
+    let which: Vec<bool> = id.joints.iter().map(|j| j.identifiable).collect();
+    assert_eq!(which, [false, true, true, true, true, false], "{id:#?}");
+    assert_eq!(id.rank_all_free, id.params_all_free - 2, "{id:#?}");
+    assert!(k.theta0_correction_deg[0].is_none() && k.theta0_correction_deg[5].is_none());
+    assert!(
+        id.joints[0]
+            .reason
+            .as_deref()
+            .is_some_and(|r| r.contains("θ0_1"))
+    );
+    // The identifiable corrections come back exactly (1e-9 of a degree: the solver's
+    // precision, far below the 1e-3° a real session determines).
+    for (j, truth) in error.iter().enumerate().take(5).skip(1) {
+        let c = k.theta0_correction_deg[j].expect("estimated");
+        assert!((c - truth).abs() < 1e-9, "θ0_{}: {c} vs {truth}", j + 1);
+    }
+    // X and Z absorb the held offsets: the chain reproduces every view exactly.
+    for (est, truth) in r.poses.iter().zip(&poses) {
+        let (rr, tt) = pose_difference(est, truth);
+        assert!(rr < 1e-9 && tt < 1e-6, "view: {rr} rad {tt} mm");
+    }
+    let ki = r.camera.intrinsics;
+    assert!(rel(ki.fu, cam.intrinsics.fu) < 1e-9, "{}", ki.fu);
+}
+
+#[test]
+fn identifiability_joint_never_moving() {
+    // Only the wrist moving (joints 1–3 still): the arm up to joint 4 is one rigid body, so
+    // θ0_2…θ0_4 are rotations of Z like θ0_1; only θ0_5 (between moving joints) remains.
+    // Joint 4 still with the others moving leaves θ0_4 identifiable: its offset is a fixed
+    // rotation about the forearm between links that move on both sides, which neither Z
+    // (before joint 1) nor X (after joint 6) can reproduce. The report says so too.
+    let cam = camera();
+    let report = |still: &[usize]| {
+        let (written, mut joints, _, _, z) = kinematic_session([0.0; 6], None, 20);
+        let q_c = joints[0];
+        for q in &mut joints {
+            for &j in still {
+                q[j - 1] = q_c[j - 1];
+            }
+        }
+        let robot: Vec<Iso3> = joints.iter().map(|q| written.pose_base_flange(q)).collect();
+        let poses: Vec<Iso3> = robot
+            .iter()
+            .map(|t| hand_eye().inverse() * t.inverse() * z)
+            .collect();
+        let v = views(&cam, &poses, false);
+        let none = vec![Vec::new(); v.len()];
+        let params = joint_refine::Params {
+            kinematics: joint_refine::KinematicsModel::Theta0,
+            centroid_bias: false,
+            ..Default::default()
+        };
+        let r = joint_refine::refine(
+            Observations {
+                views: &v,
+                stripes: &none,
+                robot: Some(&robot),
+                joints: Some((&written, &joints)),
+            },
+            &Start {
+                camera: cam,
+                hand_eye: Some(hand_eye()),
+                robot_world: Some(z),
+                poses: poses.clone(),
+                plane: None,
+            },
+            &params,
+            false,
+            "joint_refine",
+        )
+        .expect("refines");
+        let k = r.kinematics.expect("kinematics");
+        k.identifiability
+            .joints
+            .iter()
+            .map(|j| j.identifiable)
+            .collect::<Vec<bool>>()
+    };
+    let j4 = report(&[4]);
+    let wrist_only = report(&[1, 2, 3]);
+    assert_eq!(wrist_only, [false, false, false, false, true, false]);
+    assert_eq!(j4, [false, true, true, true, true, false]);
 }

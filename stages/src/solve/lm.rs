@@ -164,6 +164,31 @@ fn linearise(
     (jtj, jtr, total)
 }
 
+/// Each parameter's position among the free ones (`usize::MAX` if fixed), and the free ones.
+fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
+    let mut slot = vec![usize::MAX; n];
+    let mut free = Vec::new();
+    for j in 0..n {
+        if !fixed.get(j).copied().unwrap_or(false) {
+            slot[j] = free.len();
+            free.push(j);
+        }
+    }
+    (slot, free)
+}
+
+/// `JᵀJ` over the free parameters at `x` (no step taken), with the free parameters' indices:
+/// what an identifiability analysis reads.
+pub fn information(
+    problem: &impl Residuals,
+    x: &[f64],
+    fixed: &[bool],
+) -> (DMatrix<f64>, Vec<usize>) {
+    let (slot, free) = slots(problem.n_params(), fixed);
+    let (jtj, _, _) = linearise(problem, x, &slot, free.len());
+    (jtj, free)
+}
+
 /// True when `JᵀJ`, scaled to unit diagonal, has a condition number above 1e12: some
 /// combination of parameters is not determined by the data.
 pub fn is_singular(jtj: &DMatrix<f64>) -> bool {
@@ -189,15 +214,7 @@ pub fn solve(
     fixed: &[bool],
     opts: &Options,
 ) -> Result<Solution, Failure> {
-    let n = problem.n_params();
-    let mut slot = vec![usize::MAX; n];
-    let mut free = Vec::new();
-    for j in 0..n {
-        if !fixed.get(j).copied().unwrap_or(false) {
-            slot[j] = free.len();
-            free.push(j);
-        }
-    }
+    let (slot, free) = slots(problem.n_params(), fixed);
     let nf = free.len();
     let n_residuals: usize = (0..problem.n_blocks()).map(|b| problem.block_len(b)).sum();
     let mut x = x0.to_vec();
