@@ -12,6 +12,13 @@
 //!   with a `reason` for a rejected view (and `stripe_problem` where a used view's stripe could
 //!   not be measured); `reprojection_rms_px`.
 //!
+//! - with `--kinematics` on a joint-column session: `theta0_correction_deg` (six entries,
+//!   degrees, true θ0 minus the θ0 written in session.yaml, `null` where not identifiable),
+//!   `theta0_correction_deg_sd`, and `identifiability {rank_all_free, params_all_free,
+//!   condition, min_independence, joints: [{joint, identifiable, independence, most_like,
+//!   reason}]}` (what was held at the written table and why; see `joint_refine`), and
+//!   `encoder_sigma_deg`, the encoders' noise estimated from the views.
+//!
 //! Keys whose inputs the session lacks are absent. `format` names the layout
 //! (`robocal-calibration/1`).
 
@@ -63,6 +70,43 @@ pub fn json(cal: &Calibration) -> Value {
     }
     if let Some(z) = &r.robot_world {
         doc.insert("robot_world".into(), transform(z, r.robot_world_sd));
+    }
+    if let Some(k) = &r.kinematics {
+        doc.insert(
+            "theta0_correction_deg".into(),
+            json!(k.theta0_correction_deg),
+        );
+        doc.insert(
+            "theta0_correction_deg_sd".into(),
+            json!(k.theta0_correction_sd_deg),
+        );
+        if let Some(sigma) = k.encoder_sigma_deg {
+            doc.insert("encoder_sigma_deg".into(), json!(sigma));
+        }
+        let id = &k.identifiability;
+        let joints: Vec<Value> = id
+            .joints
+            .iter()
+            .map(|j| {
+                json!({
+                    "joint": j.joint,
+                    "identifiable": j.identifiable,
+                    "independence": j.independence,
+                    "most_like": j.most_like.as_ref().map(|(p, v)| json!({"parameter": p, "value": v})),
+                    "reason": j.reason,
+                })
+            })
+            .collect();
+        doc.insert(
+            "identifiability".into(),
+            json!({
+                "rank_all_free": id.rank_all_free,
+                "params_all_free": id.params_all_free,
+                "condition": id.condition,
+                "min_independence": id.min_independence,
+                "joints": joints,
+            }),
+        );
     }
     if let Some((n, dd)) = &r.plane {
         let mut m = Map::new();

@@ -112,7 +112,7 @@ fn a_knock_and_a_tilt_are_named_and_stable_parameters_stay_quiet() {
 
     // The drift table: a row per night and parameter, deviations in sd units.
     let drift = table(&out.join("drift/drift.parquet"));
-    let n = robocal::tables::parameters::PARAMETERS.len();
+    let n = crate::estimated_parameters();
     assert_eq!(drift.height(), 30 * n);
     let x = drift
         .clone()

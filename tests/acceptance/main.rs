@@ -5,6 +5,7 @@ mod cli;
 mod configs;
 mod drift;
 mod faults;
+mod kinematics;
 mod pipeline;
 mod shared_data;
 mod storage;
@@ -45,4 +46,13 @@ pub fn run_in_process(
     ];
     args.extend_from_slice(extra);
     robocal(&args)
+}
+
+/// The parameters a nightly run without `kinematics: theta0` gives values for: every one but
+/// the θ0 corrections, which stay null (and a parameter without values has no drift rows).
+pub fn estimated_parameters() -> usize {
+    robocal::tables::parameters::PARAMETERS
+        .iter()
+        .filter(|p| !p.name.starts_with("theta0_"))
+        .count()
 }

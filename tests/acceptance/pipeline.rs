@@ -153,7 +153,7 @@ fn nightly_over_thirty_nights_then_incremental_reruns() {
     // The run ended with the drift analysis (nightly.yaml's `drift.after_run`). Nothing drifts
     // in this archive (only pixel noise differs from night to night): no alert at all.
     let drift = frame(&out, "drift");
-    let parameters = robocal::tables::parameters::PARAMETERS.len();
+    let parameters = crate::estimated_parameters();
     assert_eq!(
         drift.height(),
         NIGHTS * parameters,

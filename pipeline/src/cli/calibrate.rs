@@ -28,6 +28,10 @@ pub struct Args {
     /// Distortion model.
     #[arg(long, value_enum, default_value = "k1k2p1p2")]
     pub distortion: Model,
+    /// Also estimate the robot's encoder offsets θ0 (joint-column sessions; those the views
+    /// cannot identify are held and reported).
+    #[arg(long)]
+    pub kinematics: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -47,6 +51,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut params = Params::default();
     params.intrinsics.distortion = model;
     params.joint_refine.distortion = model;
+    if args.kinematics {
+        params.joint_refine.kinematics = robocal_stages::joint_refine::KinematicsModel::Theta0;
+    }
     let cal = match calibrate(&session, &params) {
         Ok(c) => c,
         Err(e) => {
@@ -105,6 +112,27 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 "  {name}  t [{:.3}, {:.3}, {:.3}] mm, rotvec [{:.5}, {:.5}, {:.5}] rad",
                 v.x, v.y, v.z, rv.x, rv.y, rv.z
             );
+        }
+    }
+    if let Some(kin) = &r.kinematics {
+        let cells: Vec<String> = kin
+            .theta0_correction_deg
+            .iter()
+            .zip(&kin.theta0_correction_sd_deg)
+            .enumerate()
+            .map(|(j, (c, sd))| match (c, sd) {
+                (Some(c), Some(sd)) => format!("{}: {c:+.4}±{sd:.4}", j + 1),
+                _ => format!("{}: held", j + 1),
+            })
+            .collect();
+        println!("  θ0 correction (deg)  {}", cells.join("  "));
+        for j in kin
+            .identifiability
+            .joints
+            .iter()
+            .filter(|j| !j.identifiable)
+        {
+            println!("    {}", j.reason.as_deref().unwrap_or("not identifiable"));
         }
     }
     if let Some((n, dd)) = &r.plane {

@@ -58,6 +58,12 @@ columns!(CALIBRATIONS:
     col("plane_nx", Kind::F64), col("plane_nx_sd", Kind::F64), col("plane_ny", Kind::F64), col("plane_ny_sd", Kind::F64),
     col("plane_nz", Kind::F64), col("plane_nz_sd", Kind::F64), col("plane_d_mm", Kind::F64), col("plane_d_mm_sd", Kind::F64),
     col("plane_tilt_sd_rad", Kind::F64),
+    col("theta0_1_correction_deg", Kind::F64), col("theta0_1_correction_deg_sd", Kind::F64),
+    col("theta0_2_correction_deg", Kind::F64), col("theta0_2_correction_deg_sd", Kind::F64),
+    col("theta0_3_correction_deg", Kind::F64), col("theta0_3_correction_deg_sd", Kind::F64),
+    col("theta0_4_correction_deg", Kind::F64), col("theta0_4_correction_deg_sd", Kind::F64),
+    col("theta0_5_correction_deg", Kind::F64), col("theta0_5_correction_deg_sd", Kind::F64),
+    col("theta0_6_correction_deg", Kind::F64), col("theta0_6_correction_deg_sd", Kind::F64),
     key("reprojection_rms_px", Kind::F64), col("plane_fit_rms_mm", Kind::F64), col("plane_points", Kind::I64),
     col("circle_sigma_px", Kind::F64), col("stripe_sigma_px", Kind::F64),
     key("poses_used", Kind::I64), key("poses_total", Kind::I64), key("robot_inaccurate", Kind::Bool),
@@ -264,6 +270,12 @@ pub fn calibration_row(
             row.push(fo(cov2.map(|c| c.trace().max(0.0).sqrt())));
         }
         _ => row.extend(vec![Cell::F64(None); 9]),
+    }
+    // θ0 corrections: null when not estimated, or held as not identifiable.
+    let kin = r.kinematics.as_ref();
+    for j in 0..6 {
+        row.push(fo(kin.and_then(|k| k.theta0_correction_deg[j])));
+        row.push(fo(kin.and_then(|k| k.theta0_correction_sd_deg[j])));
     }
     row.push(f(r.rms_px));
     row.push(fo(cal.plane_alone.as_ref().map(|p| p.fit_rms_mm)));

@@ -122,6 +122,42 @@ pub const PARAMETERS: &[Parameter] = &[
     cal("plane_ny", "plane_ny_sd", "1", "laser-plane normal y"),
     cal("plane_nz", "plane_nz_sd", "1", "laser-plane normal z"),
     cal("plane_d_mm", "plane_d_mm_sd", "mm", "laser-plane offset d"),
+    cal(
+        "theta0_1_correction_deg",
+        "theta0_1_correction_deg_sd",
+        "deg",
+        "joint 1 encoder offset correction",
+    ),
+    cal(
+        "theta0_2_correction_deg",
+        "theta0_2_correction_deg_sd",
+        "deg",
+        "joint 2 encoder offset correction",
+    ),
+    cal(
+        "theta0_3_correction_deg",
+        "theta0_3_correction_deg_sd",
+        "deg",
+        "joint 3 encoder offset correction",
+    ),
+    cal(
+        "theta0_4_correction_deg",
+        "theta0_4_correction_deg_sd",
+        "deg",
+        "joint 4 encoder offset correction",
+    ),
+    cal(
+        "theta0_5_correction_deg",
+        "theta0_5_correction_deg_sd",
+        "deg",
+        "joint 5 encoder offset correction",
+    ),
+    cal(
+        "theta0_6_correction_deg",
+        "theta0_6_correction_deg_sd",
+        "deg",
+        "joint 6 encoder offset correction",
+    ),
     derived(
         PLANE_NORMAL_ANGLE_DEG,
         "deg",
