@@ -251,3 +251,53 @@ fn no_kinematic_error_changes_nothing_beyond_its_uncertainty() {
         assert!(dc < 4.0 * csd, "centre moved {dc} mm, sd {csd}");
     }
 }
+
+#[test]
+fn calibrate_with_kinematics_prints_the_corrections_and_what_was_held() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let cell = Cell::preset("paper").expect("preset");
+    let mut opts = Options::new(9);
+    opts.scan_frames = 10;
+    opts.theta0_error_deg = ERROR_DEG;
+    let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_robocal-under-test"))
+        .args([
+            "calibrate",
+            dir.to_str().expect("utf-8"),
+            "--kinematics",
+            "--json",
+        ])
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let doc: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON document");
+    let c = doc["theta0_correction_deg"]
+        .as_array()
+        .expect("six entries");
+    let sd = doc["theta0_correction_deg_sd"].as_array().expect("six sds");
+    assert_eq!((c.len(), sd.len()), (6, 6));
+    // θ0_1 and θ0_6 are null, the rest within 0.005° of the truth (8 poses, exact encoders).
+    for j in 0..6 {
+        if j == 0 || j == 5 {
+            assert!(
+                c[j].is_null() && sd[j].is_null(),
+                "joint {}: {}",
+                j + 1,
+                c[j]
+            );
+        } else {
+            let v = c[j].as_f64().expect("a number");
+            assert!((v - ERROR_DEG[j]).abs() < 0.005, "joint {}: {v}", j + 1);
+        }
+    }
+    let id = &doc["identifiability"];
+    let joints = id["joints"].as_array().expect("per joint");
+    for j in [0, 5] {
+        assert_eq!(joints[j]["identifiable"], false);
+        let reason = joints[j]["reason"].as_str().expect("a reason");
+        assert!(reason.contains("held at the written table"), "{reason}");
+    }
+    assert_eq!(joints[1]["identifiable"], true);
+    assert!(id["rank_all_free"].as_u64() < id["params_all_free"].as_u64());
+    assert!(id["condition"].as_f64().is_some_and(f64::is_finite));
+}
