@@ -237,19 +237,8 @@ pub fn refine_pose_space(
         p.sigma_mm = (st / dof).sqrt().max(1e-6);
     }
     // Covariance at the final weights.
-    let at = lm::solve(
-        &p,
-        &x,
-        &[false; 12],
-        &lm::Options {
-            max_iterations: 0,
-            ..Default::default()
-        },
-    )
-    .map_err(|e| degenerate(format!("pose-space refinement: {e:?}")))?;
-    let cov = at
-        .covariance_unit(12)
-        .ok_or_else(|| degenerate("pose-space refinement: singular information"))?;
+    let cov = lm::covariance_at(&p, &x, &[false; 12])
+        .map_err(|e| degenerate(format!("pose-space refinement: {e:?} information")))?;
     Ok((p.xp.pose(&x[..6]), p.zp.pose(&x[6..]), cov))
 }
 

@@ -537,20 +537,8 @@ pub fn bound(
     let (mut problem, x0, fixed) = build(obs, truth, params, false, "bound")?;
     problem.sigma_circle = sigma_circle_px;
     problem.sigma_stripe = sigma_stripe_px;
-    let s = lm::solve(
-        &problem,
-        &x0,
-        &fixed,
-        &lm::Options {
-            max_iterations: 0,
-            ..Default::default()
-        },
-    )
-    .map_err(|e| degenerate("bound", format!("singular at the truth ({e:?})")))?;
-    let n = problem.n_params();
-    let cov = s
-        .covariance_unit(n)
-        .ok_or_else(|| degenerate("bound", "singular information matrix"))?;
+    let cov = lm::covariance_at(&problem, &x0, &fixed)
+        .map_err(|e| degenerate("bound", format!("singular at the truth ({e:?})")))?;
     let l = problem.layout;
     Ok(Bound {
         x_index: l.robot.then(|| l.x()),
@@ -809,13 +797,13 @@ fn identify(
     let kin_slot: Vec<usize> = (0..6)
         .filter_map(|j| free.iter().position(|&f| f == l.kin() + j))
         .collect();
-    let rank = |active: &[bool]| {
+    let eigenvalues = |active: &[bool]| {
         let idx: Vec<usize> = (0..n).filter(|&k| active[k]).collect();
         let sub = DMatrix::from_fn(idx.len(), idx.len(), |a, b| gram[(idx[a], idx[b])]);
         sub.symmetric_eigenvalues()
     };
     let mut active = vec![true; n];
-    let eig = rank(&active);
+    let eig = eigenvalues(&active);
     let max = eig.max();
     let rank_all_free = eig.iter().filter(|&&e| e > 1e-12 * max).count();
     let mut independence = [0.0; 6];
@@ -833,7 +821,7 @@ fn identify(
             _ => break,
         }
     }
-    let eig = rank(&active);
+    let eig = eigenvalues(&active);
     let condition = (eig.max() / eig.min().max(f64::MIN_POSITIVE))
         .max(0.0)
         .sqrt();

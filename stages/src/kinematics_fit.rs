@@ -208,19 +208,8 @@ pub fn fit(
     let jac: Vec<Matrix6<f64>> = (0..n).map(|i| p.joint_jacobian(&x, i)).collect();
     let exact = weigh(&jac, view_cov, 0.0).ok_or_else(singular)?;
     let exact_chi2_per_dof = chi2(&p, &x, &exact) / dof;
-    let at = lm::solve(
-        &p,
-        &x,
-        &fixed,
-        &lm::Options {
-            max_iterations: 0,
-            ..Default::default()
-        },
-    )
-    .map_err(|e| degenerate(format!("pose-space kinematic fit: {e:?}")))?;
-    let cov = at
-        .covariance_unit(18)
-        .ok_or_else(|| degenerate("pose-space kinematic fit: singular information"))?;
+    let cov = lm::covariance_at(&p, &x, &fixed)
+        .map_err(|e| degenerate(format!("pose-space kinematic fit: {e:?} information")))?;
     Ok(Fit {
         hand_eye: p.xp.pose(&x[..6]),
         robot_world: p.zp.pose(&x[6..12]),

@@ -164,6 +164,26 @@ fn linearise(
     (jtj, jtr, total)
 }
 
+/// The covariance at unit variance, `(JᵀJ)⁻¹`, at `x` without a step (full size, zero rows and
+/// columns for fixed parameters).
+pub fn covariance_at(
+    problem: &impl Residuals,
+    x: &[f64],
+    fixed: &[bool],
+) -> Result<DMatrix<f64>, Failure> {
+    let s = solve(
+        problem,
+        x,
+        fixed,
+        &Options {
+            max_iterations: 0,
+            ..Default::default()
+        },
+    )?;
+    s.covariance_unit(problem.n_params())
+        .ok_or(Failure::Singular)
+}
+
 /// Each parameter's position among the free ones (`usize::MAX` if fixed), and the free ones.
 fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
     let mut slot = vec![usize::MAX; n];
