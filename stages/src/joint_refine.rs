@@ -180,11 +180,6 @@ impl KinematicFit {
     pub fn theta0_model_deg(&self) -> [f64; 6] {
         self.theta0_correction_deg.map(|c| c.unwrap_or(0.0))
     }
-
-    /// The corrected table.
-    pub fn chain(&self) -> DhChain {
-        self.written.with_theta0_offsets(&self.theta0_model_deg())
-    }
 }
 
 /// What the views can determine, from the Jacobian of every observation at the start, each
