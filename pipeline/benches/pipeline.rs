@@ -1,0 +1,463 @@
+//! Benchmarks of robocal on simulated `paper` sessions (8 poses × board and stripe image,
+//! 60 scan frames, 768 × 576 px, 8-bit PNG), with criterion.
+//!
+//! - `stage/*`: each stage alone, on inputs prepared once (images decoded beforehand, so a
+//!   stage's figure is its own work).
+//! - `session/decode_floor`: every image of the session decoded once, the cost no pipeline can
+//!   avoid; `session/calibrate`: the session read and calibrated in-process (what `robocal
+//!   calibrate` does); `session/pipeline`: the nightly graph over a one-session archive, tables
+//!   written (what `robocal run` does per session). Measured in the same run, so their ratio
+//!   holds on the same machine state.
+//! - `archive/run_8`: `robocal run` over 8 sessions, in parallel on RAYON_NUM_THREADS.
+//! - `growth/{scan_frames,poses,pixels}/N`: `session/calibrate` as one of them varies.
+//!
+//! ```sh
+//! cargo bench -p robocal --bench pipeline                          # everything (~15 min)
+//! RAYON_NUM_THREADS=1 cargo bench -p robocal --bench pipeline -- 'stage|session'   # one core
+//! python3 pipeline/benches/report.py                               # table + docs/images/performance-growth.svg
+//! ```
+//!
+//! The simulated sessions are written once per bench run into a temporary directory.
+
+// A bench panics on a broken setup: that is its error report.
+#![allow(clippy::expect_used, clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use robocal_datasets::preset::Cell;
+use robocal_datasets::simulate::{Options, write_session};
+use robocal_stages::calibrate::{self, Calibration, Params};
+use robocal_stages::decode::{self, Gray};
+use robocal_stages::flow::{ImagePaths, Images, Poses, Source};
+use robocal_stages::session::Session;
+use robocal_stages::session::Timestamp;
+use robocal_stages::{
+    circles, cloud, extrinsics, handeye, intrinsics, joint_refine, laser_plane, sphere_fit, stripe,
+};
+
+/// The bench's scratch directory (kept for the process's life).
+fn scratch() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| tempfile::tempdir().expect("a temporary directory"))
+        .path()
+}
+
+/// Simulates one session of `cell` with `opts` under `scratch()/name/`, once.
+fn simulate(name: &str, cell: &Cell, opts: &Options) -> PathBuf {
+    let root = scratch().join(name);
+    if let Some(existing) = find_session(&root) {
+        return existing;
+    }
+    write_session(cell, opts, &root).expect("simulating a session")
+}
+
+/// The session directory under an archive root holding exactly one.
+fn find_session(root: &Path) -> Option<PathBuf> {
+    let day = std::fs::read_dir(root).ok()?.next()?.ok()?.path();
+    Some(std::fs::read_dir(day).ok()?.next()?.ok()?.path())
+}
+
+fn paper() -> Cell {
+    Cell::preset("paper").expect("the paper preset")
+}
+
+/// The reference session: `paper`, seed 1, the simulator's defaults.
+fn paper_session() -> &'static PathBuf {
+    static S: OnceLock<PathBuf> = OnceLock::new();
+    S.get_or_init(|| simulate("paper", &paper(), &Options::new(1)))
+}
+
+fn images(session: &Session, paths: ImagePaths) -> Images {
+    Images {
+        paths,
+        width: session.meta.width,
+        height: session.meta.height,
+        params: decode::Params::default(),
+    }
+}
+
+fn decode_all(session: &Session, paths: &ImagePaths) -> Vec<Gray> {
+    paths
+        .items
+        .iter()
+        .map(|(_, p)| {
+            decode::decode(
+                p,
+                session.meta.width,
+                session.meta.height,
+                &decode::Params::default(),
+            )
+            .expect("decoding")
+            .image
+        })
+        .collect()
+}
+
+/// Every input a stage needs, computed once from the reference session.
+struct Prepared {
+    session: Session,
+    source: Source,
+    board: Vec<Gray>,
+    stripe: Vec<Gray>,
+    scan: Vec<Gray>,
+    views: robocal_stages::flow::Views,
+    stripes: robocal_stages::flow::StripeCentres,
+    camera: intrinsics::Estimate,
+    own: Poses,
+    plane: laser_plane::Fit,
+    robot: Vec<robocal_stages::geometry::Iso3>,
+    hand_eye: handeye::Output,
+    calibration: Calibration,
+    scan_centres: robocal_stages::flow::StripeCentres,
+    cloud: robocal_stages::flow::PointCloud,
+}
+
+fn prepared() -> &'static Prepared {
+    static P: OnceLock<Prepared> = OnceLock::new();
+    P.get_or_init(|| {
+        let p = Params::default();
+        let session = Session::read(paper_session()).expect("reading the session");
+        let source = Source::of(&session);
+        let board_images = images(&session, source.board_images.clone());
+        let stripe_paths = source.stripe_images.clone().expect("stripe images");
+        let scan_paths = source.scan_images.clone().expect("scan images");
+        let views = circles::detect_views(&board_images, &session.meta.target, &p.circles)
+            .expect("circles");
+        let stripes = stripe::measure_images(
+            &images(&session, stripe_paths.clone()),
+            Some(&board_images),
+            None,
+            &p.stripe,
+        )
+        .expect("stripes");
+        let camera = intrinsics::estimate(&views.views, &p.intrinsics).expect("intrinsics");
+        let own =
+            Poses(extrinsics::own_poses(&camera, &views.views, &p.extrinsics).expect("extrinsics"));
+        let plane = laser_plane::fit(
+            &camera.camera,
+            &own.0,
+            &stripes.for_views(&views.views),
+            &p.laser_plane,
+        )
+        .expect("plane");
+        let robot_poses = source.robot.clone().expect("a robot");
+        let robot = robot_poses
+            .for_views(&views.views, "handeye")
+            .expect("robot poses");
+        let hand_eye = handeye::solve(
+            &session.meta.target,
+            &camera,
+            &views.views,
+            &robot,
+            &own.0,
+            &p.handeye,
+        )
+        .expect("handeye");
+        let calibration = joint_refine::calibration(
+            &session.meta.session_id,
+            &joint_refine::Separate {
+                views: &views,
+                camera: &camera,
+                poses: &own,
+                stripes: Some(&stripes),
+                plane: Some(&plane),
+                robot: Some(&robot_poses),
+                hand_eye: Some(&hand_eye),
+            },
+            &p.joint_refine,
+        )
+        .expect("joint_refine");
+        let scan_centres = stripe::measure_images(
+            &images(&session, scan_paths.clone()),
+            None,
+            Some(&calibration),
+            &p.stripe,
+        )
+        .expect("scan stripes");
+        let cloud = cloud::points(
+            &scan_centres,
+            &calibration,
+            source.scan_robot.as_ref().expect("scan poses"),
+            &p.cloud,
+        )
+        .expect("cloud");
+        Prepared {
+            board: decode_all(&session, &source.board_images),
+            stripe: decode_all(&session, &stripe_paths),
+            scan: decode_all(&session, &scan_paths),
+            session,
+            source,
+            views,
+            stripes,
+            camera,
+            own,
+            plane,
+            robot,
+            hand_eye,
+            calibration,
+            scan_centres,
+            cloud,
+        }
+    })
+}
+
+fn stages(c: &mut Criterion) {
+    let p = prepared();
+    let params = Params::default();
+    let mut g = c.benchmark_group("stage");
+    g.sample_size(20);
+    let all_paths: Vec<ImagePaths> = [
+        Some(p.source.board_images.clone()),
+        p.source.stripe_images.clone(),
+        p.source.scan_images.clone(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    g.bench_function("decode", |b| {
+        b.iter(|| {
+            for paths in &all_paths {
+                std::hint::black_box(decode_all(&p.session, paths));
+            }
+        })
+    });
+    let target = &p.session.meta.target;
+    g.bench_function("circles", |b| {
+        b.iter(|| {
+            for img in &p.board {
+                std::hint::black_box(circles::detect(img, target, &params.circles).ok());
+            }
+        })
+    });
+    g.bench_function("stripe_board", |b| {
+        b.iter(|| {
+            for (s, bd) in p.stripe.iter().zip(&p.board) {
+                std::hint::black_box(stripe::extract_on_board(s, bd, &params.stripe).ok());
+            }
+        })
+    });
+    let along_rows = {
+        let k = &p.calibration.refined.camera.intrinsics;
+        let (n, _) = p.calibration.refined.plane.expect("a plane");
+        stripe::scan_direction(&n, k.fu, k.fv)
+    };
+    g.bench_function("stripe_scan", |b| {
+        b.iter(|| {
+            for s in &p.scan {
+                std::hint::black_box(stripe::extract_scan(s, along_rows, &params.stripe).ok());
+            }
+        })
+    });
+    g.bench_function("intrinsics", |b| {
+        b.iter(|| intrinsics::estimate(&p.views.views, &params.intrinsics).expect("intrinsics"))
+    });
+    g.bench_function("extrinsics", |b| {
+        b.iter(|| {
+            extrinsics::own_poses(&p.camera, &p.views.views, &params.extrinsics)
+                .expect("extrinsics")
+        })
+    });
+    let stripes_for_views = p.stripes.for_views(&p.views.views);
+    g.bench_function("laser_plane", |b| {
+        b.iter(|| {
+            laser_plane::fit(
+                &p.camera.camera,
+                &p.own.0,
+                &stripes_for_views,
+                &params.laser_plane,
+            )
+            .expect("plane")
+        })
+    });
+    g.bench_function("handeye", |b| {
+        b.iter(|| {
+            handeye::solve(
+                target,
+                &p.camera,
+                &p.views.views,
+                &p.robot,
+                &p.own.0,
+                &params.handeye,
+            )
+            .expect("handeye")
+        })
+    });
+    let robot_poses = p.source.robot.as_ref().expect("a robot");
+    g.bench_function("joint_refine", |b| {
+        b.iter(|| {
+            joint_refine::calibration(
+                &p.session.meta.session_id,
+                &joint_refine::Separate {
+                    views: &p.views,
+                    camera: &p.camera,
+                    poses: &p.own,
+                    stripes: Some(&p.stripes),
+                    plane: Some(&p.plane),
+                    robot: Some(robot_poses),
+                    hand_eye: Some(&p.hand_eye),
+                },
+                &params.joint_refine,
+            )
+            .expect("joint_refine")
+        })
+    });
+    let scan_robot = p.source.scan_robot.as_ref().expect("scan poses");
+    g.bench_function("cloud", |b| {
+        b.iter(|| {
+            cloud::points(&p.scan_centres, &p.calibration, scan_robot, &params.cloud)
+                .expect("cloud")
+        })
+    });
+    let certified = p.session.meta.reference.as_ref().map(|r| r.diameter_mm);
+    g.bench_function("sphere_fit", |b| {
+        b.iter(|| {
+            sphere_fit::scan(
+                &p.cloud,
+                Some(&p.calibration),
+                certified,
+                &params.sphere_fit,
+            )
+            .expect("sphere")
+        })
+    });
+    g.finish();
+}
+
+/// `robocal calibrate`'s work on one session: read it, run every stage.
+fn calibrate_session(dir: &Path) -> Calibration {
+    let session = Session::read(dir).expect("reading the session");
+    calibrate::calibrate(&session, &Params::default()).expect("calibrating")
+}
+
+/// The shipped nightly graph, loaded and planned.
+fn nightly() -> &'static (robocal::config::Loaded, robocal::dag::Plan) {
+    static N: OnceLock<(robocal::config::Loaded, robocal::dag::Plan)> = OnceLock::new();
+    N.get_or_init(|| {
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/nightly.yaml");
+        let loaded = robocal::config::load(&file).expect("configs/nightly.yaml loads");
+        let plan = robocal::dag::plan(&loaded).expect("configs/nightly.yaml plans");
+        (loaded, plan)
+    })
+}
+
+/// `robocal run --force` of the nightly graph over `archive` into a fresh output.
+fn run_archive(archive: &Path) -> robocal::run::Summary {
+    let (loaded, plan) = nightly();
+    let out = tempfile::tempdir_in(scratch()).expect("an output directory");
+    let s = robocal::run::run(
+        loaded,
+        plan,
+        &robocal::run::Options {
+            archive: Some(archive.to_path_buf()),
+            out: Some(out.path().to_path_buf()),
+            force: true,
+            ..Default::default()
+        },
+    )
+    .expect("the run");
+    assert_eq!(s.failed, 0, "every session calibrates");
+    s
+}
+
+fn session(c: &mut Criterion) {
+    let dir = paper_session();
+    let session = Session::read(dir).expect("reading the session");
+    let source = Source::of(&session);
+    let all_paths: Vec<ImagePaths> = [
+        Some(source.board_images.clone()),
+        source.stripe_images.clone(),
+        source.scan_images.clone(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let archive = dir
+        .parent()
+        .and_then(Path::parent)
+        .expect("the session's archive root");
+    let mut g = c.benchmark_group("session");
+    g.sample_size(10);
+    g.bench_function("decode_floor", |b| {
+        b.iter(|| {
+            for paths in &all_paths {
+                std::hint::black_box(decode_all(&session, paths));
+            }
+        })
+    });
+    g.bench_function("calibrate", |b| b.iter(|| calibrate_session(dir)));
+    g.bench_function("pipeline", |b| b.iter(|| run_archive(archive)));
+    g.finish();
+}
+
+/// 8 nights of `paper` (seeds 1–8), one a day.
+fn archive_8() -> &'static PathBuf {
+    static A: OnceLock<PathBuf> = OnceLock::new();
+    A.get_or_init(|| {
+        let root = scratch().join("archive-8");
+        let cell = paper();
+        for k in 0..8u64 {
+            let mut o = Options::new(k + 1);
+            o.recorded_at = Timestamp::from_unix(1_796_090_400 + 86_400 * k as i64);
+            write_session(&cell, &o, &root).expect("simulating a night");
+        }
+        root
+    })
+}
+
+fn archive(c: &mut Criterion) {
+    let root = archive_8();
+    let mut g = c.benchmark_group("archive");
+    g.sample_size(10);
+    g.bench_function("run_8", |b| b.iter(|| run_archive(root)));
+    g.finish();
+}
+
+/// `paper` at `scale` times the pixels per side (focal length, principal point, blur scaled
+/// with it: the same optics on a finer sensor).
+fn scaled_cell(scale: f64) -> Cell {
+    let mut cell = paper();
+    cell.width = (f64::from(cell.width) * scale).round() as u32;
+    cell.height = (f64::from(cell.height) * scale).round() as u32;
+    let k = &mut cell.camera.intrinsics;
+    k.fu *= scale;
+    k.fv *= scale;
+    k.u0 = (k.u0 + 0.5) * scale - 0.5;
+    k.v0 = (k.v0 + 0.5) * scale - 0.5;
+    cell.look.blur_sigma_px *= scale;
+    cell
+}
+
+fn growth(c: &mut Criterion) {
+    let mut g = c.benchmark_group("growth");
+    g.sample_size(10);
+    for frames in [15usize, 30, 60, 120] {
+        let mut o = Options::new(1);
+        o.scan_frames = frames;
+        let dir = simulate(&format!("frames-{frames}"), &paper(), &o);
+        g.bench_with_input(BenchmarkId::new("scan_frames", frames), &dir, |b, d| {
+            b.iter(|| calibrate_session(d))
+        });
+    }
+    for poses in [6usize, 12, 24] {
+        let mut o = Options::new(1);
+        o.poses = poses;
+        let dir = simulate(&format!("poses-{poses}"), &paper(), &o);
+        g.bench_with_input(BenchmarkId::new("poses", poses), &dir, |b, d| {
+            b.iter(|| calibrate_session(d))
+        });
+    }
+    for scale in [0.5f64, 1.0, 1.5, 2.0] {
+        let cell = scaled_cell(scale);
+        let pixels = u64::from(cell.width) * u64::from(cell.height);
+        let dir = simulate(&format!("pixels-{pixels}"), &cell, &Options::new(1));
+        g.bench_with_input(BenchmarkId::new("pixels", pixels), &dir, |b, d| {
+            b.iter(|| calibrate_session(d))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, stages, session, archive, growth);
+criterion_main!(benches);
