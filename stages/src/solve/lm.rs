@@ -1,7 +1,7 @@
 //! Levenberg–Marquardt for sparse-in-structure least squares, with the covariance of the result.
 //!
 //! A problem is a set of residual blocks; each block reads a few entries of the parameter
-//! vector (its `params`) and writes a few residuals. The Jacobian is taken per block by central
+//! vector (its `params`) and writes a few residuals. The Jacobian is taken per block by forward
 //! differences over that block's parameters only, so its cost grows with the number of
 //! observations, not with observations × parameters. Residuals are expected to be whitened
 //! (divided by their noise standard deviation) by the problem, so that `JᵀJ` is the Fisher
@@ -31,7 +31,11 @@ pub trait Residuals {
 #[derive(Debug, Clone, Copy)]
 pub struct Options {
     pub max_iterations: usize,
-    /// Stop when the cost falls by less than this fraction in an accepted step.
+    /// Stop when the cost falls by less than this fraction in an accepted step. With whitened
+    /// residuals (cost ≈ n), 1e-10 is a step of about 1e-5·√n standard deviations: far below
+    /// anything reported, and above the round-off of summing the cost (≈ 1e-13 relative), where
+    /// further steps only wander (measured: 27 linearisations of `joint_refine` at 1e-14, 14 at
+    /// 1e-10, the same calibration to 1e-6 of its standard deviations).
     pub cost_tol: f64,
     /// Stop when every step is below this fraction of its parameter's magnitude (or of 1).
     pub step_tol: f64,
@@ -41,7 +45,7 @@ impl Default for Options {
     fn default() -> Self {
         Self {
             max_iterations: 200,
-            cost_tol: 1e-14,
+            cost_tol: 1e-10,
             step_tol: 1e-13,
         }
     }
@@ -111,6 +115,12 @@ pub fn cost(problem: &impl Residuals, x: &[f64]) -> f64 {
 
 /// Gradient-side quantities at x: `JᵀJ`, `Jᵀr`, cost. `slot[j]` maps a parameter to its free
 /// position or `usize::MAX` if fixed.
+///
+/// Each block's Jacobian is a forward difference over its free parameters (`p + 1`
+/// evaluations of the block, where central differences took `2p + 1`). Its truncation error,
+/// relative ~1e-6 at the problems' steps, moves neither the solution (which solves `Jᵀr = 0`
+/// with residuals at the noise: a shift of ~1e-6 of a standard deviation; on exact data `r = 0`
+/// and the solution is exact) nor the covariance beyond its sixth digit.
 fn linearise(
     problem: &impl Residuals,
     x: &[f64],
@@ -123,14 +133,13 @@ fn linearise(
     let mut xw = x.to_vec();
     let mut r0 = Vec::new();
     let mut rp = Vec::new();
-    let mut rm = Vec::new();
-    let mut jac: Vec<Vec<f64>> = Vec::new();
+    // The block's Jacobian, column after column (`m` residuals each), and their free slots.
+    let mut jac: Vec<f64> = Vec::new();
     let mut cols: Vec<usize> = Vec::new();
     for b in 0..problem.n_blocks() {
         let m = problem.block_len(b);
         r0.resize(m, 0.0);
         rp.resize(m, 0.0);
-        rm.resize(m, 0.0);
         problem.eval(b, x, &mut r0);
         total += r0.iter().map(|r| r * r).sum::<f64>();
         jac.clear();
@@ -142,17 +151,15 @@ fn linearise(
             let h = problem.step(j, x[j]);
             xw[j] = x[j] + h;
             problem.eval(b, &xw, &mut rp);
-            xw[j] = x[j] - h;
-            problem.eval(b, &xw, &mut rm);
             xw[j] = x[j];
-            jac.push((0..m).map(|k| (rp[k] - rm[k]) / (2.0 * h)).collect());
+            jac.extend(rp.iter().zip(&r0).map(|(p, q)| (p - q) / h));
             cols.push(slot[j]);
         }
-        for (a, ja) in jac.iter().enumerate() {
-            let ia = cols[a];
+        for (a, &ia) in cols.iter().enumerate() {
+            let ja = &jac[a * m..(a + 1) * m];
             jtr[ia] += ja.iter().zip(&r0).map(|(p, q)| p * q).sum::<f64>();
-            for (c, jc) in jac.iter().enumerate().skip(a) {
-                let ic = cols[c];
+            for (c, &ic) in cols.iter().enumerate().skip(a) {
+                let jc = &jac[c * m..(c + 1) * m];
                 let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
                 jtj[(ia, ic)] += s;
                 if a != c {
