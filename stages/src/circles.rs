@@ -153,9 +153,11 @@ fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
             integral[(v + 1) * (w + 1) + u + 1] = integral[v * (w + 1) + u + 1] + row;
         }
     }
-    let mut sorted: Vec<f64> = ink.iter().step_by(7).copied().collect();
-    sorted.sort_by(f64::total_cmp);
-    let pct = |p: f64| sorted[((sorted.len() - 1) as f64 * p) as usize];
+    let mut sample: Vec<f64> = ink.iter().step_by(7).copied().collect();
+    let mut pct = |p: f64| {
+        let k = ((sample.len().max(1) - 1) as f64 * p) as usize;
+        crate::solve::order_statistic(&mut sample, k).unwrap_or(0.0)
+    };
     let tau = params.threshold * (pct(0.99) - pct(0.01)).max(1e-9);
     let half = (w.min(h) / 16).max(8);
     let mut fg = vec![false; w * h];

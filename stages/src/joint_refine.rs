@@ -38,6 +38,7 @@ use crate::solve::params::{
     CAMERA_LEN, DistortionModel, NormalParam, POSE_LEN, PoseParam, camera_fixed, camera_from,
     camera_params,
 };
+use crate::solve::{Memo2, PerturbationMemo};
 use crate::{Error, Result};
 
 /// Parameters of `joint_refine`.
@@ -302,10 +303,42 @@ struct Problem<'a> {
     sigma_circle: f64,
     sigma_stripe: f64,
     theta0_prior_sd_deg: f64,
+    /// Per view: the parameters its pose A_v depends on (X and Z, and θ0; or its own pose).
+    pose_deps: Vec<Vec<usize>>,
+    /// Per view: A_v by the values of those parameters (at most X, Z and six θ0). Every
+    /// camera and plane perturbation of the Jacobian finds its pose here.
+    pose_memo: Vec<PerturbationMemo<{ 3 * POSE_LEN }, Iso3>>,
+    /// Per view and stripe centre: its undistorted normalised point at the round's camera, where
+    /// undistortion starts (Newton then takes one or two iterations).
+    stripe_starts: Vec<Vec<Vector2<f64>>>,
+    /// Per view and stripe centre: its undistorted point by camera parameters. Every pose and
+    /// plane perturbation finds it here; a camera perturbation starts Newton from the base.
+    ray_memo: Vec<Vec<Memo2<[f64; CAMERA_LEN], Vector2<f64>>>>,
 }
 
 impl Problem<'_> {
     fn pose(&self, x: &[f64], v: usize) -> Iso3 {
+        let mut key = [0.0; 3 * POSE_LEN];
+        for (k, &j) in key.iter_mut().zip(&self.pose_deps[v]) {
+            *k = x[j];
+        }
+        self.pose_memo[v].get(&key, || self.compose_pose(x, v))
+    }
+
+    /// The undistortion starts at `camera`.
+    fn refresh_stripe_starts(&mut self, camera: &Camera) {
+        for (starts, obs) in self.stripe_starts.iter_mut().zip(self.obs.stripes) {
+            *starts = obs
+                .iter()
+                .map(|&q| {
+                    let d = camera.pixel_to_distorted(q);
+                    camera.distortion.undistort_from(d, d).unwrap_or(d)
+                })
+                .collect();
+        }
+    }
+
+    fn compose_pose(&self, x: &[f64], v: usize) -> Iso3 {
         let l = &self.layout;
         if l.robot {
             let xx = self.xp.pose(&x[l.x()..l.x() + POSE_LEN]);
@@ -339,7 +372,18 @@ pub fn stripe_residual(
     d_mm: f64,
     q: Vector2<f64>,
 ) -> Option<f64> {
-    let ray = camera.ray(q).ok()?;
+    stripe_residual_of_ray(camera, pose_cam_world, normal, d_mm, q, camera.ray(q).ok()?)
+}
+
+/// [`stripe_residual`] with the pixel's viewing ray already known.
+fn stripe_residual_of_ray(
+    camera: &Camera,
+    pose_cam_world: &Iso3,
+    normal: &Vector3<f64>,
+    d_mm: f64,
+    q: Vector2<f64>,
+    ray: Vector3<f64>,
+) -> Option<f64> {
     let m = pose_cam_world.rotation * Vector3::z();
     let t = pose_cam_world.translation.vector;
     // Board plane m·p = m·t: the ray p = s·ray.
@@ -386,7 +430,23 @@ impl Residuals for Problem<'_> {
         if kind == Kind::Stripe {
             let (n, d) = self.plane(x);
             let q = self.obs.stripes[v][k];
-            out[0] = stripe_residual(&cam, &pose, &n, d, q).unwrap_or(f64::NAN) / self.sigma_stripe;
+            let (Some(start), Some(memo)) = (self.stripe_starts[v].get(k), self.ray_memo[v].get(k))
+            else {
+                out[0] = f64::NAN;
+                return;
+            };
+            let mut key = [0.0; CAMERA_LEN];
+            key.copy_from_slice(&x[..CAMERA_LEN]);
+            // NaN: undistortion failed (the model folds over there).
+            let nrm = memo.get(key, |base| {
+                let d = cam.pixel_to_distorted(q);
+                cam.distortion
+                    .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(*start))
+                    .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
+            });
+            let ray = Vector3::new(nrm.x, nrm.y, 1.0);
+            out[0] = stripe_residual_of_ray(&cam, &pose, &n, d, q, ray).unwrap_or(f64::NAN)
+                / self.sigma_stripe;
         } else {
             let w = self.obs.views[v].world_mm[k];
             let q = cam
@@ -469,6 +529,7 @@ fn build<'a>(
     }
     let mut blocks = Vec::new();
     let mut block_params = Vec::new();
+    let mut pose_deps = Vec::new();
     let cam_idx: Vec<usize> = (0..CAMERA_LEN).collect();
     for v in 0..n_views {
         let mut pose_idx: Vec<usize> = if robot {
@@ -482,6 +543,7 @@ fn build<'a>(
         } else {
             (layout.pose(v)..layout.pose(v) + POSE_LEN).collect()
         };
+        pose_deps.push(pose_idx.clone());
         let mut base = cam_idx.clone();
         base.append(&mut pose_idx);
         for k in 0..obs.views[v].world_mm.len() {
@@ -502,7 +564,7 @@ fn build<'a>(
     for j in 0..CAMERA_LEN {
         fixed[j] = fix_camera || cam_fixed[j];
     }
-    let problem = Problem {
+    let mut problem = Problem {
         layout,
         obs,
         circles: obs.views.iter().map(|v| v.pixel.clone()).collect(),
@@ -515,7 +577,19 @@ fn build<'a>(
         sigma_circle: 0.1,
         sigma_stripe: 0.1,
         theta0_prior_sd_deg: params.theta0_prior_sd_deg,
+        pose_memo: pose_deps
+            .iter()
+            .map(|_| PerturbationMemo::default())
+            .collect(),
+        pose_deps,
+        stripe_starts: vec![Vec::new(); n_views],
+        ray_memo: obs
+            .stripes
+            .iter()
+            .map(|s| s.iter().map(|_| Memo2::default()).collect())
+            .collect(),
     };
+    problem.refresh_stripe_starts(&start.camera);
     Ok((problem, x0, fixed))
 }
 
@@ -594,7 +668,10 @@ pub fn refine(
         None
     };
     let mut x = x0;
-    for _round in 0..params.rounds.max(1) {
+    for round in 0..params.rounds.max(1) {
+        if round > 0 {
+            problem.refresh_stripe_starts(&camera_from(&x[..CAMERA_LEN]));
+        }
         if params.centroid_bias {
             let cam = camera_from(&x[..CAMERA_LEN]);
             for v in 0..n_views {

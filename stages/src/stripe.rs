@@ -91,8 +91,8 @@ fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
+    let k = ((v.len() - 1) as f64 * p).round() as usize;
+    crate::solve::order_statistic(&mut v, k).unwrap_or(0.0)
 }
 
 /// Stripe centres of a calibration pose, from its stripe image and its board image.
@@ -204,18 +204,42 @@ fn orientation(p: &Plane<'_>) -> Option<bool> {
 
 /// The best ridge of one line: index and response `I(k) − (I(k−w) + I(k+w))/2`, which answers
 /// a narrow stripe fully, a step (a circle's or the sphere's edge) by half its height at most,
-/// and broad shading hardly at all.
-fn ridge(p: &Plane<'_>, along_rows: bool, line: usize, w: usize) -> (usize, f64) {
-    let (_, len) = p.lines(along_rows);
+/// and broad shading hardly at all. The first maximum wins.
+fn ridge(line: &[f64], w: usize) -> (usize, f64) {
     let mut best = (0usize, f64::MIN);
-    for k in w..len.saturating_sub(w) {
-        let r = p.at(along_rows, line, k)
-            - 0.5 * (p.at(along_rows, line, k - w) + p.at(along_rows, line, k + w));
-        if r > best.1 {
-            best = (k, r);
+    let n = line.len();
+    if n <= 2 * w {
+        return best;
+    }
+    let (left, mid, right) = (&line[..n - 2 * w], &line[w..n - w], &line[2 * w..]);
+    for (k, ((l, c), r)) in left.iter().zip(mid).zip(right).enumerate() {
+        let v = c - 0.5 * (l + r);
+        if v > best.1 {
+            best = (k + w, v);
         }
     }
     best
+}
+
+/// The plane's lines, each contiguous: the data itself along rows, its transpose along
+/// columns (the ridge search reads every pixel twice; strided reads would miss the cache).
+fn lines_of<'a>(p: &Plane<'a>, along_rows: bool) -> std::borrow::Cow<'a, [f64]> {
+    if along_rows {
+        std::borrow::Cow::Borrowed(p.data)
+    } else {
+        let mut t = vec![0.0; p.w * p.h];
+        for (v, row) in p.data.chunks_exact(p.w).enumerate() {
+            for (u, &x) in row.iter().enumerate() {
+                t[u * p.h + v] = x;
+            }
+        }
+        std::borrow::Cow::Owned(t)
+    }
+}
+
+/// Line `l` of [`lines_of`]'s data, `len` long.
+fn line_of(lines: &[f64], len: usize, l: usize) -> &[f64] {
+    &lines[l * len..(l + 1) * len]
 }
 
 /// Full width at half height above the local background, in pixels.
@@ -258,7 +282,10 @@ fn measure(
     let noise = (percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt()).max(1e-9);
     // First pass with a generous ridge half-width, to find the stripe and its width.
     let w0 = 6;
-    let first: Vec<(usize, f64)> = (0..n_lines).map(|l| ridge(p, along_rows, l, w0)).collect();
+    let lines = lines_of(p, along_rows);
+    let first: Vec<(usize, f64)> = (0..n_lines)
+        .map(|l| ridge(line_of(&lines, len, l), w0))
+        .collect();
     let typical = percentile(first.iter().map(|b| b.1).collect(), 0.75);
     if !(typical > params.min_snr * noise) {
         return Err("no laser stripe in the image (laser off?)".into());
@@ -274,7 +301,7 @@ fn measure(
     let half = (params.window_sigmas * sigma).ceil() as usize + 1;
     let mut out = Vec::new();
     for line in 0..n_lines {
-        let (k, r) = ridge(p, along_rows, line, w);
+        let (k, r) = ridge(line_of(&lines, len, line), w);
         if r < params.min_peak * typical || r < params.min_snr * noise {
             continue;
         }
