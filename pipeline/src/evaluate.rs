@@ -219,7 +219,7 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
         let kept = scan.kept_observations(&r.hand_eye.unwrap_or_else(Iso3::identity));
         let np = NormalParam::new(nt);
         let theta0 = cloud::theta(&cam_true, dt);
-        let points_at = |th: &[f64]| cloud::points_at(&kept, &x_true, &np, th);
+        let points_at = |th: &[f64]| cloud::points_at(&kept, &x_true, &np, th, None);
         let steps = cloud::THETA_STEPS;
         let c_true = Point3::from(st.center_base_mm);
         let r_true = st.diameter_mm / 2.0;

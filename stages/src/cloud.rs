@@ -211,13 +211,38 @@ pub fn theta(camera: &Camera, d_mm: f64) -> [f64; THETA_LEN] {
     t
 }
 
+/// The observations' pixels undistorted at the camera of θ (`None` where that fails): what
+/// [`points_at`] starts from when θ's camera is near, and uses as is when it is the same.
+#[derive(Debug, Clone)]
+pub struct RayBase {
+    pub camera: [f64; 8],
+    pub normalised: Vec<Option<Vector2<f64>>>,
+}
+
+impl RayBase {
+    pub fn new(obs: &[Observed], theta: &[f64]) -> Self {
+        let cam = crate::solve::params::camera_from(&theta[..8]);
+        let mut camera = [0.0; 8];
+        camera.copy_from_slice(&theta[..8]);
+        Self {
+            camera,
+            normalised: obs
+                .iter()
+                .map(|o| cam.pixel_to_normalised(o.pixel).ok())
+                .collect(),
+        }
+    }
+}
+
 /// The base-frame points of `obs` for calibration θ around X = `hand_eye` and the normal of
-/// `normal` (NaN where a ray misses the plane).
+/// `normal` (NaN where a ray misses the plane). With `base` (of the same `obs`), rays at its
+/// camera are taken from it, and others are undistorted starting from it.
 pub fn points_at(
     obs: &[Observed],
     hand_eye: &Iso3,
     normal: &crate::solve::params::NormalParam,
     theta: &[f64],
+    base: Option<&RayBase>,
 ) -> Vec<Point3<f64>> {
     let cam = crate::solve::params::camera_from(&theta[..8]);
     let x = Iso3::from_parts(
@@ -226,10 +251,29 @@ pub fn points_at(
             * hand_eye.rotation,
     );
     let n = normal.normal(Vector2::new(theta[14], theta[15]));
+    let same_camera = base.is_some_and(|b| b.camera[..] == theta[..8]);
+    let nan = Point3::new(f64::NAN, f64::NAN, f64::NAN);
     obs.iter()
-        .map(|o| match intersect(&cam, &n, theta[16], o.pixel) {
-            Ok(Some(p)) => o.pose_base_flange * x * p,
-            _ => Point3::new(f64::NAN, f64::NAN, f64::NAN),
+        .enumerate()
+        .map(|(k, o)| {
+            let start = base.and_then(|b| b.normalised.get(k).copied().flatten());
+            let nrm = match start {
+                Some(s) if same_camera => Some(s),
+                Some(s) => {
+                    let d = cam.pixel_to_distorted(o.pixel);
+                    cam.distortion.undistort_from(d, s).ok()
+                }
+                None if base.is_some() => None,
+                None => cam.pixel_to_normalised(o.pixel).ok(),
+            };
+            let Some(nrm) = nrm else { return nan };
+            let ray = Vector3::new(nrm.x, nrm.y, 1.0);
+            let denom = n.dot(&ray);
+            let s = -theta[16] / denom;
+            if denom.abs() < 1e-12 || !(s > 0.0) {
+                return nan;
+            }
+            o.pose_base_flange * x * Point3::from(ray * s)
         })
         .collect()
 }

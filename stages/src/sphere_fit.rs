@@ -468,7 +468,8 @@ fn with_calibration_uncertainty(
     let kept = scan.kept_observations(&x);
     let np = crate::solve::params::NormalParam { n0: n, e1, e2 };
     let theta = cloud::theta(&refined.camera, d);
-    let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th);
+    let rays = cloud::RayBase::new(&kept, &theta);
+    let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th, Some(&rays));
     let Some((g, _)) = sensitivity(&at, &theta, &cloud::THETA_STEPS, &scan.sphere.center_mm) else {
         return scan;
     };
