@@ -239,7 +239,13 @@ pub fn write(path: &Path, columns: Vec<(&str, Values)>) -> Result<()> {
     ParquetWriter::new(&mut bytes)
         .finish(&mut df)
         .map_err(fail)?;
-    robocal::tables::parquet::write_bytes(path, &bytes).map_err(|e| Error::Write {
+    // The temporary goes to the output root's staging directory (`<out>/drift/x.parquet`).
+    let staging = path
+        .parent()
+        .and_then(Path::parent)
+        .unwrap_or(Path::new("."))
+        .join(robocal::tables::parquet::STAGING_DIR);
+    robocal::tables::parquet::write_bytes_staged(path, &staging, &bytes).map_err(|e| Error::Write {
         path: PathBuf::from(path),
         message: e.to_string(),
     })

@@ -206,6 +206,7 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
         // Holding the output alone: temporaries of a killed run can go (a shard leaves them,
         // as another shard may be writing its own).
         sweep_temporaries(&out);
+        let _ = std::fs::remove_dir_all(out.join(tables::parquet::STAGING_DIR));
     }
     let threads = loaded.config.parallelism.threads;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -270,7 +271,8 @@ pub fn run(loaded: &Loaded, plan: &Plan, opts: &Options) -> Result<Summary> {
     Ok(summary)
 }
 
-/// Removes the hidden `.<name>.tmp-<pid>` files a killed run left behind.
+/// Removes the hidden `.<name>.tmp-<pid>` files a killed run left behind beside state files
+/// (and beside tables, from robocal 0.2.0 and older).
 fn sweep_temporaries(dir: &Path) {
     let Ok(entries) = std::fs::read_dir(dir) else {
         return;
@@ -450,6 +452,7 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
             .and_then(|b| {
                 tables::parquet::write(
                     &ctx.out.join(&rel),
+                    &ctx.out.join(tables::parquet::STAGING_DIR),
                     &b,
                     &[
                         ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
@@ -616,6 +619,7 @@ fn write_run(
             "runs/date={}/part-{}.parquet",
             ctx.run_date, s.run_id
         )),
+        &ctx.out.join(tables::parquet::STAGING_DIR),
         &batch,
         &[
             ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),

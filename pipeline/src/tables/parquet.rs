@@ -201,9 +201,21 @@ pub fn batch(columns: &[Column], rows: &[Vec<Cell>]) -> Result<RecordBatch> {
         .map_err(|e| bad(format!("cannot build the batch: {e}")))
 }
 
-/// Writes `batch` to `path` atomically, with `metadata` in the file's key–value metadata.
-pub fn write(path: &Path, batch: &RecordBatch, metadata: &[(&str, String)]) -> Result<()> {
-    atomic(path, |file, tmp| {
+/// The directory of an output root where table files are written before they are renamed into
+/// their partition: beside the tables, never inside one, so that a reader scanning a table's
+/// directory (Polars refuses a directory with other files in it) only ever sees whole files,
+/// even after a run was killed mid-write. The rename stays on the output's file system.
+pub const STAGING_DIR: &str = ".staging";
+
+/// Writes `batch` to `path` atomically, with `metadata` in the file's key–value metadata; the
+/// temporary is written in `staging` (an output's [`STAGING_DIR`]).
+pub fn write(
+    path: &Path,
+    staging: &Path,
+    batch: &RecordBatch,
+    metadata: &[(&str, String)],
+) -> Result<()> {
+    atomic(path, Some(staging), |file, tmp| {
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
             .set_key_value_metadata(Some(
@@ -226,14 +238,26 @@ pub fn write(path: &Path, batch: &RecordBatch, metadata: &[(&str, String)]) -> R
 
 /// Writes bytes to `path` the same way (state files).
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    atomic(path, |file, tmp| {
+    atomic(path, None, |file, tmp| {
         file.write_all(bytes).map_err(|e| Error::io(tmp, e))
     })
 }
 
-/// Creates `path`'s hidden temporary, lets `fill` write it, syncs it and renames it into
-/// place; on any error the temporary goes and `path` is as it was.
-fn atomic(path: &Path, fill: impl FnOnce(&mut File, &Path) -> Result<()>) -> Result<()> {
+/// Writes bytes to `path` with the temporary in `staging` (a table file made elsewhere).
+pub fn write_bytes_staged(path: &Path, staging: &Path, bytes: &[u8]) -> Result<()> {
+    atomic(path, Some(staging), |file, tmp| {
+        file.write_all(bytes).map_err(|e| Error::io(tmp, e))
+    })
+}
+
+/// Creates `path`'s temporary (hidden beside it, or in `staging`, named by a hash of `path`
+/// and the process), lets `fill` write it, syncs it and renames it into place; on any error
+/// the temporary goes and `path` is as it was.
+fn atomic(
+    path: &Path,
+    staging: Option<&Path>,
+    fill: impl FnOnce(&mut File, &Path) -> Result<()>,
+) -> Result<()> {
     let dir = path
         .parent()
         .ok_or_else(|| Error::Invalid(format!("{}: no parent directory", path.display())))?;
@@ -242,7 +266,15 @@ fn atomic(path: &Path, fill: impl FnOnce(&mut File, &Path) -> Result<()>) -> Res
         .file_name()
         .and_then(|n| n.to_str())
         .ok_or_else(|| Error::Invalid(format!("{}: not a file name", path.display())))?;
-    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let pid = std::process::id();
+    let tmp = match staging {
+        Some(st) => {
+            std::fs::create_dir_all(st).map_err(|e| Error::io(st, e))?;
+            let key = blake3::hash(path.as_os_str().as_encoded_bytes()).to_hex();
+            st.join(format!("{}.tmp-{pid}", &key[..16]))
+        }
+        None => dir.join(format!(".{name}.tmp-{pid}")),
+    };
     let written = File::create(&tmp)
         .map_err(|e| Error::io(&tmp, e))
         .and_then(|mut file| {
@@ -335,13 +367,17 @@ mod tests {
         let b = batch(COLUMNS, &rows).expect("batch");
         let dir = tempfile::tempdir().expect("tmp");
         let path = dir.path().join("t/date=2026-01-01/part-x.parquet");
-        write(&path, &b, &[("robocal.table", "t".into())]).expect("write");
-        let names: Vec<String> = std::fs::read_dir(path.parent().expect("dir"))
-            .expect("list")
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .collect();
-        assert_eq!(names, ["part-x.parquet"], "no temporary left");
+        let staging = dir.path().join(STAGING_DIR);
+        write(&path, &staging, &b, &[("robocal.table", "t".into())]).expect("write");
+        let names = |d: &Path| -> Vec<String> {
+            std::fs::read_dir(d)
+                .expect("list")
+                .flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        };
+        assert_eq!(names(path.parent().expect("dir")), ["part-x.parquet"]);
+        assert!(names(&staging).is_empty(), "no temporary left");
         let file = File::open(&path).expect("open");
         let reader = ParquetRecordBatchReaderBuilder::try_new(file).expect("parquet");
         let meta = reader
