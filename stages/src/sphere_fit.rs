@@ -119,6 +119,20 @@ impl Residuals for Geometric<'_> {
     fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
         out[0] = (self.points[b].coords - Vector3::new(x[0], x[1], x[2])).norm() - x[3];
     }
+    /// `r = |p − c| − R`: `∂r/∂c = −(p − c)/|p − c|`, `∂r/∂R = −1`.
+    fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
+        let v = self.points[b].coords - Vector3::new(x[0], x[1], x[2]);
+        let n = v.norm();
+        if !(n > 0.0) {
+            return false;
+        }
+        r[0] = n - x[3];
+        jac[0] = -v.x / n;
+        jac[1] = -v.y / n;
+        jac[2] = -v.z / n;
+        jac[3] = -1.0;
+        true
+    }
 }
 
 /// A small deterministic generator for the sampling (xorshift64*).
@@ -131,6 +145,28 @@ impl Rng {
         self.0 ^= self.0 >> 27;
         (self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 33) as usize % n
     }
+}
+
+/// How many points satisfy `inside`, when that is more than `beat` (any count beats `None`);
+/// `None` as soon as the points left cannot make it more. The random searches' candidates
+/// mostly lose, and stop early: the same winner, found in about half the time.
+fn count_beating(
+    points: &[Point3<f64>],
+    beat: Option<usize>,
+    inside: impl Fn(&Point3<f64>) -> bool,
+) -> Option<usize> {
+    let n = points.len();
+    let mut count = 0;
+    for (k, p) in points.iter().enumerate() {
+        if inside(p) {
+            count += 1;
+        } else if let Some(b) = beat
+            && count + (n - k - 1) <= b
+        {
+            return None;
+        }
+    }
+    (beat.is_none_or(|b| count > b)).then_some(count)
 }
 
 /// The points off the dominant plane (the table), when a plane holds a fifth of them or more.
@@ -148,11 +184,10 @@ fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<
         }
         let n = n.normalize();
         let d = -n.dot(&a.coords);
-        let count = points
-            .iter()
-            .filter(|p| (n.dot(&p.coords) + d).abs() < params.start_tolerance_mm)
-            .count();
-        if best.is_none_or(|b| count > b.0) {
+        let beat = best.map(|b| b.0);
+        if let Some(count) = count_beating(points, beat, |p| {
+            (n.dot(&p.coords) + d).abs() < params.start_tolerance_mm
+        }) {
             best = Some((count, n, d));
         }
     }
@@ -181,7 +216,7 @@ pub fn fit(
     certified_mm: Option<f64>,
     params: &Params,
 ) -> Result<Fit> {
-    let first = fit_points(points, certified_mm, params)?;
+    let first = fit_points(points, certified_mm, params, None)?;
     let Some(seen) = seen else { return Ok(first) };
     let c = first.center_mm;
     let (min_sheet, max_view) = (
@@ -201,19 +236,42 @@ pub fn fit(
         })
         .collect();
     let kept: Vec<Point3<f64>> = cut.iter().map(|&k| points[k]).collect();
-    let mut f = fit_points(&kept, certified_mm, params)?;
+    // The kept points are a subset of the same sphere's: the first fit starts the second (a
+    // better start than a new random search, and a fifth of the stage's time saved).
+    let start = (first.center_mm, first.diameter_mm / 2.0);
+    let mut f = fit_points(&kept, certified_mm, params, Some(start))?;
     f.points = points.len();
     f.kept = f.kept.iter().map(|&k| cut[k]).collect();
     Ok(f)
 }
 
-fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params) -> Result<Fit> {
+/// The sphere through `points`: from `start` (centre, radius), or from the random search.
+fn fit_points(
+    points: &[Point3<f64>],
+    certified_mm: Option<f64>,
+    params: &Params,
+    start: Option<(Point3<f64>, f64)>,
+) -> Result<Fit> {
     if points.len() < 10 {
         return Err(degenerate(format!(
             "{} scan points; the sphere needs at least 10 (out of view, or the laser off?)",
             points.len()
         )));
     }
+    let (c0, r0) = match start {
+        Some(s) => s,
+        None => search(points, certified_mm, params)?,
+    };
+    refine_from(points, certified_mm, params, (c0, r0))
+}
+
+/// The random search for a start: the table removed, then the algebraic sphere of 4 nearby
+/// points that explains the most points.
+fn search(
+    points: &[Point3<f64>],
+    certified_mm: Option<f64>,
+    params: &Params,
+) -> Result<(Point3<f64>, f64)> {
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let candidates = without_table(points, params, &mut rng);
     let coords: Vec<[f64; 3]> = candidates.iter().map(|p| [p.x, p.y, p.z]).collect();
@@ -244,17 +302,26 @@ fn fit_points(points: &[Point3<f64>], certified_mm: Option<f64>, params: &Params
         {
             continue;
         }
-        let count = points
-            .iter()
-            .filter(|p| ((*p - c).norm() - r).abs() < params.start_tolerance_mm)
-            .count();
-        if best.is_none_or(|b| count > b.0) {
+        let beat = best.map(|b| b.0);
+        if let Some(count) = count_beating(points, beat, |p| {
+            ((p - c).norm() - r).abs() < params.start_tolerance_mm
+        }) {
             best = Some((count, c, r));
         }
     }
     let (_, c0, r0) = best.ok_or_else(|| {
         degenerate("no sphere explains the scan points (the sphere is out of view?)")
     })?;
+    Ok((c0, r0))
+}
+
+/// The geometric fit from a start, with trimming.
+fn refine_from(
+    points: &[Point3<f64>],
+    certified_mm: Option<f64>,
+    params: &Params,
+    (c0, r0): (Point3<f64>, f64),
+) -> Result<Fit> {
     let mut idx: Vec<usize> = (0..points.len())
         .filter(|&k| ((points[k] - c0).norm() - r0).abs() < params.start_tolerance_mm * 3.0)
         .collect();

@@ -25,6 +25,12 @@ pub trait Residuals {
     fn step(&self, _j: usize, xj: f64) -> f64 {
         1e-6 * xj.abs().max(1.0)
     }
+    /// Block `b`'s residuals at `x` and their exact derivatives, where the problem has them:
+    /// `jac[k·m + i] = ∂r_i/∂x_p` for `p = block_params(b)[k]` and `m = block_len(b)`. Returns
+    /// false (the default) to have them taken by forward differences.
+    fn eval_jacobian(&self, _b: usize, _x: &[f64], _r: &mut [f64], _jac: &mut [f64]) -> bool {
+        false
+    }
 }
 
 /// Options of the solver.
@@ -136,25 +142,37 @@ fn linearise(
     // The block's Jacobian, column after column (`m` residuals each), and their free slots.
     let mut jac: Vec<f64> = Vec::new();
     let mut cols: Vec<usize> = Vec::new();
+    let mut exact: Vec<f64> = Vec::new();
     for b in 0..problem.n_blocks() {
         let m = problem.block_len(b);
         r0.resize(m, 0.0);
         rp.resize(m, 0.0);
-        problem.eval(b, x, &mut r0);
-        total += r0.iter().map(|r| r * r).sum::<f64>();
+        let params = problem.block_params(b);
         jac.clear();
         cols.clear();
-        for &j in problem.block_params(b) {
-            if slot[j] == usize::MAX {
-                continue;
+        exact.resize(m * params.len(), 0.0);
+        if problem.eval_jacobian(b, x, &mut r0, &mut exact) {
+            for (k, &j) in params.iter().enumerate() {
+                if slot[j] != usize::MAX {
+                    jac.extend_from_slice(&exact[k * m..(k + 1) * m]);
+                    cols.push(slot[j]);
+                }
             }
-            let h = problem.step(j, x[j]);
-            xw[j] = x[j] + h;
-            problem.eval(b, &xw, &mut rp);
-            xw[j] = x[j];
-            jac.extend(rp.iter().zip(&r0).map(|(p, q)| (p - q) / h));
-            cols.push(slot[j]);
+        } else {
+            problem.eval(b, x, &mut r0);
+            for &j in params {
+                if slot[j] == usize::MAX {
+                    continue;
+                }
+                let h = problem.step(j, x[j]);
+                xw[j] = x[j] + h;
+                problem.eval(b, &xw, &mut rp);
+                xw[j] = x[j];
+                jac.extend(rp.iter().zip(&r0).map(|(p, q)| (p - q) / h));
+                cols.push(slot[j]);
+            }
         }
+        total += r0.iter().map(|r| r * r).sum::<f64>();
         for (a, &ia) in cols.iter().enumerate() {
             let ja = &jac[a * m..(a + 1) * m];
             jtr[ia] += ja.iter().zip(&r0).map(|(p, q)| p * q).sum::<f64>();
@@ -355,6 +373,65 @@ mod tests {
         let fixed = solve(&p, &[2.5, 0.0], &[true, false], &Options::default()).expect("solves");
         assert_eq!(fixed.x[0], 2.5);
         assert!((fixed.x[1] + 1.3).abs() < 1e-10);
+    }
+
+    /// The same fit with its exact Jacobian: the same optimum, and the information of the
+    /// forward differences agrees with the exact one to their truncation error.
+    #[test]
+    fn exact_jacobian_agrees_with_forward_differences() {
+        struct Exact(Exp);
+        impl Residuals for Exact {
+            fn n_params(&self) -> usize {
+                2
+            }
+            fn n_blocks(&self) -> usize {
+                self.0.n_blocks()
+            }
+            fn block_params(&self, b: usize) -> &[usize] {
+                self.0.block_params(b)
+            }
+            fn block_len(&self, _b: usize) -> usize {
+                1
+            }
+            fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+                self.0.eval(b, x, out);
+            }
+            fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
+                let e = (x[1] * self.0.t[b]).exp();
+                r[0] = x[0] * e - self.0.y[b];
+                jac[0] = e;
+                jac[1] = x[0] * self.0.t[b] * e;
+                true
+            }
+        }
+        let t: Vec<f64> = (0..20).map(|k| k as f64 * 0.1).collect();
+        // Noisy samples (a deterministic ±0.01 pattern): a non-zero residual at the optimum.
+        let y: Vec<f64> = t
+            .iter()
+            .enumerate()
+            .map(|(k, t)| 2.5 * (-1.3 * t).exp() + if k % 2 == 0 { 0.01 } else { -0.01 })
+            .collect();
+        let fd = Exp {
+            t: t.clone(),
+            y: y.clone(),
+            params: [0, 1],
+        };
+        let exact = Exact(Exp {
+            t,
+            y,
+            params: [0, 1],
+        });
+        let o = Options::default();
+        let a = solve(&fd, &[1.0, 0.0], &[false, false], &o).expect("solves");
+        let b = solve(&exact, &[1.0, 0.0], &[false, false], &o).expect("solves");
+        // Forward differences' relative error ~1e-6 in J shifts the optimum by ~1e-6 of the
+        // residual-driven part of the solution: far below 1e-7 here.
+        for k in 0..2 {
+            assert!((a.x[k] - b.x[k]).abs() < 1e-7, "{:?} {:?}", a.x, b.x);
+        }
+        for (p, q) in a.information.iter().zip(b.information.iter()) {
+            assert!((p - q).abs() <= 1e-5 * q.abs().max(1.0), "{p} {q}");
+        }
     }
 
     #[test]
