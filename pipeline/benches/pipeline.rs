@@ -25,7 +25,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group, criterion_main};
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
 use robocal_stages::calibrate::{self, Calibration, Params};
@@ -207,7 +207,10 @@ fn stages(c: &mut Criterion) {
     let p = prepared();
     let params = Params::default();
     let mut g = c.benchmark_group("stage");
-    g.sample_size(20);
+    // One run per sample: these take milliseconds to seconds, and linear sampling would
+    // run each n(n+1)/2 times.
+    g.sampling_mode(SamplingMode::Flat);
+    g.sample_size(10);
     let all_paths: Vec<ImagePaths> = [
         Some(p.source.board_images.clone()),
         p.source.stripe_images.clone(),
@@ -378,6 +381,7 @@ fn session(c: &mut Criterion) {
         .and_then(Path::parent)
         .expect("the session's archive root");
     let mut g = c.benchmark_group("session");
+    g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
     g.bench_function("decode_floor", |b| {
         b.iter(|| {
@@ -409,6 +413,7 @@ fn archive_8() -> &'static PathBuf {
 fn archive(c: &mut Criterion) {
     let root = archive_8();
     let mut g = c.benchmark_group("archive");
+    g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
     g.bench_function("run_8", |b| b.iter(|| run_archive(root)));
     g.finish();
@@ -431,6 +436,7 @@ fn scaled_cell(scale: f64) -> Cell {
 
 fn growth(c: &mut Criterion) {
     let mut g = c.benchmark_group("growth");
+    g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
     for frames in [15usize, 30, 60, 120] {
         let mut o = Options::new(1);
