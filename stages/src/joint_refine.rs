@@ -679,7 +679,18 @@ pub fn refine(
                 centroid_bias::correct_view(&cam, &pose, &obs.views[v], &mut problem.circles[v]);
             }
         }
-        let s = lm::solve(&problem, &x, &fixed, &lm::Options::default()).map_err(|e| {
+        // A round before the last only feeds the next round's bias prediction and weights: a
+        // step of 1e-3 sd more or less changes neither, so it stops at a looser tolerance.
+        let last = round + 1 >= params.rounds.max(1);
+        let opts = lm::Options {
+            cost_tol: if last {
+                lm::Options::default().cost_tol
+            } else {
+                1e-6
+            },
+            ..lm::Options::default()
+        };
+        let s = lm::solve(&problem, &x, &fixed, &opts).map_err(|e| {
             degenerate(
                 stage,
                 format!("the problem is not determined by these views ({e:?})"),

@@ -40,8 +40,9 @@ pub struct Options {
     /// Stop when the cost falls by less than this fraction in an accepted step. With whitened
     /// residuals (cost ≈ n), 1e-10 is a step of about 1e-5·√n standard deviations: far below
     /// anything reported, and above the round-off of summing the cost (≈ 1e-13 relative), where
-    /// further steps only wander (measured: 27 linearisations of `joint_refine` at 1e-14, 14 at
-    /// 1e-10, the same calibration to 1e-6 of its standard deviations).
+    /// further steps only wander (measured on a `paper` session: `joint_refine`'s three rounds
+    /// took 27 iterations at 1e-14 and take 15 now, the same calibration to 3e-5 of its
+    /// standard deviations).
     pub cost_tol: f64,
     /// Stop when every step is below this fraction of its parameter's magnitude (or of 1).
     pub step_tol: f64,
