@@ -308,11 +308,9 @@ struct Problem<'a> {
     /// Per view: A_v by the values of those parameters (at most X, Z and six θ0). Every
     /// camera and plane perturbation of the Jacobian finds its pose here.
     pose_memo: Vec<PerturbationMemo<{ 3 * POSE_LEN }, Iso3>>,
-    /// Per view and stripe centre: its undistorted normalised point at the round's camera, where
-    /// undistortion starts (Newton then takes one or two iterations).
-    stripe_starts: Vec<Vec<Vector2<f64>>>,
     /// Per view and stripe centre: its undistorted point by camera parameters. Every pose and
-    /// plane perturbation finds it here; a camera perturbation starts Newton from the base.
+    /// plane perturbation finds it here; a camera perturbation starts Newton from the base (one
+    /// or two iterations instead of five).
     ray_memo: Vec<Vec<Memo2<[f64; CAMERA_LEN], Vector2<f64>>>>,
 }
 
@@ -323,19 +321,6 @@ impl Problem<'_> {
             *k = x[j];
         }
         self.pose_memo[v].get(&key, || self.compose_pose(x, v))
-    }
-
-    /// The undistortion starts at `camera`.
-    fn refresh_stripe_starts(&mut self, camera: &Camera) {
-        for (starts, obs) in self.stripe_starts.iter_mut().zip(self.obs.stripes) {
-            *starts = obs
-                .iter()
-                .map(|&q| {
-                    let d = camera.pixel_to_distorted(q);
-                    camera.distortion.undistort_from(d, d).unwrap_or(d)
-                })
-                .collect();
-        }
     }
 
     fn compose_pose(&self, x: &[f64], v: usize) -> Iso3 {
@@ -430,8 +415,7 @@ impl Residuals for Problem<'_> {
         if kind == Kind::Stripe {
             let (n, d) = self.plane(x);
             let q = self.obs.stripes[v][k];
-            let (Some(start), Some(memo)) = (self.stripe_starts[v].get(k), self.ray_memo[v].get(k))
-            else {
+            let Some(memo) = self.ray_memo[v].get(k) else {
                 out[0] = f64::NAN;
                 return;
             };
@@ -441,7 +425,7 @@ impl Residuals for Problem<'_> {
             let nrm = memo.get(key, |base| {
                 let d = cam.pixel_to_distorted(q);
                 cam.distortion
-                    .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(*start))
+                    .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
                     .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
             });
             let ray = Vector3::new(nrm.x, nrm.y, 1.0);
@@ -564,7 +548,7 @@ fn build<'a>(
     for j in 0..CAMERA_LEN {
         fixed[j] = fix_camera || cam_fixed[j];
     }
-    let mut problem = Problem {
+    let problem = Problem {
         layout,
         obs,
         circles: obs.views.iter().map(|v| v.pixel.clone()).collect(),
@@ -582,14 +566,12 @@ fn build<'a>(
             .map(|_| PerturbationMemo::default())
             .collect(),
         pose_deps,
-        stripe_starts: vec![Vec::new(); n_views],
         ray_memo: obs
             .stripes
             .iter()
             .map(|s| s.iter().map(|_| Memo2::default()).collect())
             .collect(),
     };
-    problem.refresh_stripe_starts(&start.camera);
     Ok((problem, x0, fixed))
 }
 
@@ -669,9 +651,6 @@ pub fn refine(
     };
     let mut x = x0;
     for round in 0..params.rounds.max(1) {
-        if round > 0 {
-            problem.refresh_stripe_starts(&camera_from(&x[..CAMERA_LEN]));
-        }
         if params.centroid_bias {
             let cam = camera_from(&x[..CAMERA_LEN]);
             for v in 0..n_views {
