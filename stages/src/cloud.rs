@@ -266,14 +266,11 @@ pub fn points_at(
                 None if base.is_some() => None,
                 None => cam.pixel_to_normalised(o.pixel).ok(),
             };
-            let Some(nrm) = nrm else { return nan };
-            let ray = Vector3::new(nrm.x, nrm.y, 1.0);
-            let denom = n.dot(&ray);
-            let s = -theta[16] / denom;
-            if denom.abs() < 1e-12 || !(s > 0.0) {
-                return nan;
+            let ray = nrm.map(|m| Vector3::new(m.x, m.y, 1.0));
+            match ray.and_then(|r| crate::laser_plane::intersect_ray(&n, theta[16], &r)) {
+                Some(p) => o.pose_base_flange * x * p,
+                None => nan,
             }
-            o.pose_base_flange * x * Point3::from(ray * s)
         })
         .collect()
 }

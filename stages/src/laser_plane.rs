@@ -193,13 +193,18 @@ pub fn intersect(
     d_mm: f64,
     q: Vector2<f64>,
 ) -> Result<Option<Point3<f64>>> {
-    let ray = camera.ray(q)?;
-    let denom = normal.dot(&ray);
+    Ok(intersect_ray(normal, d_mm, &camera.ray(q)?))
+}
+
+/// Where the viewing ray `ray` (camera frame, any length) meets the plane `n·p + d = 0` in
+/// front of the camera; `None` when it runs parallel to it or meets it behind.
+pub fn intersect_ray(normal: &Vector3<f64>, d_mm: f64, ray: &Vector3<f64>) -> Option<Point3<f64>> {
+    let denom = normal.dot(ray);
     if denom.abs() < 1e-12 {
-        return Ok(None);
+        return None;
     }
     let s = -d_mm / denom;
-    Ok((s > 0.0).then(|| Point3::from(ray * s)))
+    (s > 0.0).then(|| Point3::from(ray * s))
 }
 
 /// Stage `laser_plane`.
