@@ -12,6 +12,7 @@
 
 use nalgebra::{Matrix2, Point3, Vector2, Vector3};
 
+use crate::solve::dual::Real;
 use crate::{Error, Result};
 
 /// Focal lengths and principal point, in pixels. No skew.
@@ -46,13 +47,8 @@ const UNDISTORT_TOL: f64 = 1e-13;
 impl Distortion {
     /// Applies the distortion to normalised coordinates.
     pub fn distort(&self, n: Vector2<f64>) -> Vector2<f64> {
-        let (x, y) = (n.x, n.y);
-        let r2 = x * x + y * y;
-        let radial = 1.0 + self.k1 * r2 + self.k2 * r2 * r2;
-        Vector2::new(
-            x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x),
-            y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y,
-        )
+        let [x, y] = distort([self.k1, self.k2, self.p1, self.p2], [n.x, n.y]);
+        Vector2::new(x, y)
     }
 
     /// ∂(x_d, y_d)/∂(x_n, y_n).
@@ -115,6 +111,39 @@ impl Distortion {
     }
 }
 
+/// The distortion of the module docs, `[k1, k2, p1, p2]` on normalised `[x_n, y_n]`, over any
+/// [`Real`]: the one implementation of the model, which [`Distortion::distort`] runs on `f64`
+/// and `joint_refine` on dual numbers for its Jacobian.
+#[inline]
+pub fn distort<T: Real>(k: [T; 4], n: [T; 2]) -> [T; 2] {
+    let [k1, k2, p1, p2] = k;
+    let [x, y] = n;
+    let two = T::c(2.0);
+    let r2 = x * x + y * y;
+    let radial = T::c(1.0) + k1 * r2 + k2 * r2 * r2;
+    [
+        x * radial + two * p1 * x * y + p2 * (r2 + two * x * x),
+        y * radial + p1 * (r2 + two * y * y) + two * p2 * x * y,
+    ]
+}
+
+/// Pixel of a normalised point, for camera parameters `[fu, fv, u0, v0, k1, k2, p1, p2]`.
+#[inline]
+pub fn normalised_to_pixel<T: Real>(c: &[T; 8], n: [T; 2]) -> [T; 2] {
+    let [x, y] = distort([c[4], c[5], c[6], c[7]], n);
+    [c[0] * x + c[2], c[1] * y + c[3]]
+}
+
+/// Pixel of a point in the camera frame, for camera parameters as in [`normalised_to_pixel`];
+/// `None` behind the camera (z ≤ 0).
+#[inline]
+pub fn project<T: Real>(c: &[T; 8], p_c: [T; 3]) -> Option<[T; 2]> {
+    if p_c[2].value() <= 0.0 {
+        return None;
+    }
+    Some(normalised_to_pixel(c, [p_c[0] / p_c[2], p_c[1] / p_c[2]]))
+}
+
 impl Camera {
     /// Pixel of a point in the camera frame, or `None` behind the camera (z ≤ 0).
     pub fn project(&self, p_c: &Point3<f64>) -> Option<Vector2<f64>> {
@@ -126,9 +155,10 @@ impl Camera {
 
     /// Pixel of an (undistorted) normalised point.
     pub fn normalised_to_pixel(&self, n: Vector2<f64>) -> Vector2<f64> {
-        let d = self.distortion.distort(n);
-        let k = &self.intrinsics;
-        Vector2::new(k.fu * d.x + k.u0, k.fv * d.y + k.v0)
+        let (k, d) = (&self.intrinsics, &self.distortion);
+        let c = [k.fu, k.fv, k.u0, k.v0, d.k1, d.k2, d.p1, d.p2];
+        let [u, v] = normalised_to_pixel(&c, [n.x, n.y]);
+        Vector2::new(u, v)
     }
 
     /// Distorted normalised coordinates of a pixel (the inverse of the linear part only).

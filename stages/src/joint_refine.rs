@@ -15,6 +15,12 @@
 //! bias re-predicted, and the problem solved again until both settle; the covariance is
 //! `(JᵀWJ)⁻¹` at the final weights.
 //!
+//! The Jacobian is exact: each block's residual is evaluated once on dual numbers
+//! ([`crate::solve::dual`]) seeded by the camera, a perturbation of the view's pose and the
+//! plane, and the chain rule takes the pose's part to X, Z and θ0 (or the view's own pose)
+//! through each view's derivative of `A_v`, computed once per linearisation. The model code is
+//! the same code that evaluates the residuals (`stripe_residual_model`, [`camera::project`]).
+//!
 //! With `kinematics: theta0` and the encoder readings of a joint-column session, the robot's
 //! poses are no longer taken as given: `T_i = FK(encoder_i; θ0 + c)` with six unknown
 //! corrections `c_j` (degrees, true θ0 minus the written one), each with a weak prior at zero.
@@ -26,19 +32,22 @@
 //!
 //! [`crate::handeye`] uses the same problem with the camera fixed and no stripes.
 
+use std::cell::RefCell;
+
 use nalgebra::{DMatrix, Point3, Vector2, Vector3};
 
-use crate::camera::Camera;
+use crate::camera::{self, Camera};
 use crate::centroid_bias;
 use crate::extrinsics::ViewObs;
 use crate::geometry::Iso3;
 use crate::kinematics::DhChain;
+use crate::solve::Memo2;
+use crate::solve::dual::{Dual, Real, v3};
 use crate::solve::lm::{self, Residuals};
 use crate::solve::params::{
     CAMERA_LEN, DistortionModel, NormalParam, POSE_LEN, PoseParam, camera_fixed, camera_from,
     camera_params,
 };
-use crate::solve::{Memo2, PerturbationMemo};
 use crate::{Error, Result};
 
 /// Parameters of `joint_refine`.
@@ -305,13 +314,36 @@ struct Problem<'a> {
     theta0_prior_sd_deg: f64,
     /// Per view: the parameters its pose A_v depends on (X and Z, and θ0; or its own pose).
     pose_deps: Vec<Vec<usize>>,
-    /// Per view: A_v by the values of those parameters (at most X, Z and six θ0). Every
-    /// camera and plane perturbation of the Jacobian finds its pose here.
-    pose_memo: Vec<PerturbationMemo<{ 3 * POSE_LEN }, Iso3>>,
-    /// Per view and stripe centre: its undistorted point by camera parameters. Every pose and
-    /// plane perturbation finds it here; a camera perturbation starts Newton from the base (one
-    /// or two iterations instead of five).
+    /// Per view: A_v by the values of those parameters (at most X, Z and six θ0), composed
+    /// once per point for all of the view's blocks.
+    pose_memo: Vec<Memo2<[f64; 3 * POSE_LEN], Iso3>>,
+    /// Per view and stripe centre: its undistorted point by camera parameters. A new camera
+    /// (a solver's trial step) starts Newton from the base: one or two iterations instead of
+    /// five.
     ray_memo: Vec<Vec<Memo2<[f64; CAMERA_LEN], Vector2<f64>>>>,
+    /// Per view: A_v and its derivative by the parameters it depends on, at the point of the
+    /// last linearisation ([`PoseJacobian`]).
+    pose_jac: Vec<RefCell<Option<PoseJacobian>>>,
+}
+
+/// Seeds of the dual numbers of a block's exact Jacobian: the camera, a perturbation
+/// `δ = (ω, τ)` of the view's pose (`A' = (exp[ω]×·R, exp[ω]×·t + τ)`, in the camera frame)
+/// and the laser plane's tangent coordinates and d.
+const SEED_CAM: usize = 0;
+const SEED_OMEGA: usize = CAMERA_LEN;
+const SEED_TAU: usize = CAMERA_LEN + 3;
+const SEED_PLANE: usize = CAMERA_LEN + 6;
+const SEEDS: usize = CAMERA_LEN + 9;
+type D = Dual<SEEDS>;
+
+/// A view's pose and `∂δ/∂x_j` (6 rows: ω, τ) for each parameter `j` it depends on (X, Z and
+/// θ0, or its own pose), by central differences of the pose composition: the chain rule takes
+/// a block's derivatives by δ to those parameters, so no block is evaluated more than once.
+#[derive(Debug, Clone)]
+struct PoseJacobian {
+    key: [f64; 3 * POSE_LEN],
+    pose: Iso3,
+    d_delta: [[f64; 3 * POSE_LEN]; 6],
 }
 
 impl Problem<'_> {
@@ -320,7 +352,7 @@ impl Problem<'_> {
         for (k, &j) in key.iter_mut().zip(&self.pose_deps[v]) {
             *k = x[j];
         }
-        self.pose_memo[v].get(&key, || self.compose_pose(x, v))
+        self.pose_memo[v].get(key, |_| self.compose_pose(x, v))
     }
 
     fn compose_pose(&self, x: &[f64], v: usize) -> Iso3 {
@@ -340,6 +372,63 @@ impl Problem<'_> {
         } else {
             let o = l.pose(v);
             self.posep[v].pose(&x[o..o + POSE_LEN])
+        }
+    }
+
+    /// The view's [`PoseJacobian`] at `x`, computed once per linearisation.
+    fn with_pose_jacobian<R>(&self, x: &[f64], v: usize, f: impl FnOnce(&PoseJacobian) -> R) -> R {
+        let deps = &self.pose_deps[v];
+        let mut key = [0.0; 3 * POSE_LEN];
+        for (k, &j) in key.iter_mut().zip(deps) {
+            *k = x[j];
+        }
+        let mut cell = self.pose_jac[v].borrow_mut();
+        if let Some(c) = cell.as_ref().filter(|c| {
+            c.key
+                .iter()
+                .zip(&key)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        }) {
+            return f(c);
+        }
+        {
+            let pose = self.pose(x, v);
+            let rot_inv = pose.rotation.inverse();
+            let delta = |a: &Iso3| {
+                let rot = a.rotation * rot_inv;
+                let tau = a.translation.vector - rot * pose.translation.vector;
+                let w = rot.scaled_axis();
+                [w.x, w.y, w.z, tau.x, tau.y, tau.z]
+            };
+            let mut d_delta = [[0.0; 3 * POSE_LEN]; 6];
+            let mut xw = x.to_vec();
+            for (i, &j) in deps.iter().enumerate() {
+                let h = self.step(j, x[j]);
+                xw[j] = x[j] + h;
+                let plus = delta(&self.compose_pose(&xw, v));
+                xw[j] = x[j] - h;
+                let minus = delta(&self.compose_pose(&xw, v));
+                xw[j] = x[j];
+                for (row, (p, m)) in d_delta.iter_mut().zip(plus.iter().zip(&minus)) {
+                    row[i] = (p - m) / (2.0 * h);
+                }
+            }
+            f(cell.insert(PoseJacobian { key, pose, d_delta }))
+        }
+    }
+
+    /// Weak priors at the written table on the θ0 corrections that are estimated (not
+    /// `fixed`).
+    fn push_priors(&mut self, fixed: &[bool]) {
+        if !self.layout.kin {
+            return;
+        }
+        let k0 = self.layout.kin();
+        for j in 0..6 {
+            if !fixed[k0 + j] {
+                self.blocks.push((0, 0, Kind::Prior(j)));
+                self.block_params.push(vec![k0 + j]);
+            }
         }
     }
 
@@ -371,20 +460,45 @@ fn stripe_residual_of_ray(
 ) -> Option<f64> {
     let m = pose_cam_world.rotation * Vector3::z();
     let t = pose_cam_world.translation.vector;
+    stripe_residual_model(
+        &camera_params(camera),
+        v3::c(&m),
+        v3::c(&t),
+        v3::c(normal),
+        d_mm,
+        q,
+        v3::c(&ray),
+    )
+}
+
+/// The stripe residual over any [`Real`] (f64, or dual numbers for the Jacobian): camera
+/// parameters as [`camera_params`], the board's normal `m_c` and origin `t_mm` in the camera
+/// frame, the laser plane `n·p + d = 0`, the pixel `q` and its viewing ray.
+fn stripe_residual_model<T: Real>(
+    cam: &[T; CAMERA_LEN],
+    m: [T; 3],
+    t: [T; 3],
+    normal: [T; 3],
+    d_mm: T,
+    q: Vector2<f64>,
+    ray: [T; 3],
+) -> Option<T> {
     // Board plane m·p = m·t: the ray p = s·ray.
-    let s = m.dot(&t) / m.dot(&ray);
-    let p = ray * s;
-    let l = normal.cross(&m);
-    if l.norm() < 1e-9 {
+    let s = v3::dot(m, t) / v3::dot(m, ray);
+    let p = v3::scale(ray, s);
+    let l = v3::cross(normal, m);
+    if v3::norm(l).value() < 1e-9 {
         return None;
     }
-    let g = m.cross(&l).normalize();
-    let k = -(normal.dot(&p) + d_mm) / normal.dot(&g);
-    let f = p + g * k;
-    let qf = camera.project(&Point3::from(f))?;
-    let qg = camera.project(&Point3::from(f + g * 1e-3))?;
-    let dir = (qg - qf).normalize();
-    Some((q - qf).dot(&dir))
+    // The foot of p on the laser–board line, along the board's direction g across the line.
+    let g = v3::normalize(v3::cross(m, l));
+    let k = -(v3::dot(normal, p) + d_mm) / v3::dot(normal, g);
+    let f = v3::add(p, v3::scale(g, k));
+    let qf = camera::project(cam, f)?;
+    let qg = camera::project(cam, v3::add(f, v3::scale(g, T::c(1e-3))))?;
+    let dir = [qg[0] - qf[0], qg[1] - qf[1]];
+    let len = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
+    Some(((T::c(q.x) - qf[0]) * dir[0] + (T::c(q.y) - qf[1]) * dir[1]) / len)
 }
 
 impl Residuals for Problem<'_> {
@@ -447,6 +561,115 @@ impl Residuals for Problem<'_> {
         } else {
             1e-6 * xj.abs().max(1.0)
         }
+    }
+
+    /// The residuals and their exact derivatives: the model on dual numbers, seeded by the
+    /// camera, the view's pose perturbation and the plane ([`SEEDS`]), then the chain rule
+    /// through the view's [`PoseJacobian`]. One evaluation of the block where forward
+    /// differences took one per parameter (24 for a stripe point).
+    fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
+        let (v, k, kind) = self.blocks[b];
+        let cam = camera_from(&x[..CAMERA_LEN]);
+        let cam_d: [D; CAMERA_LEN] = std::array::from_fn(|i| D::var(x[i], SEED_CAM + i));
+        let omega: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_OMEGA + i));
+        let tau: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_TAU + i));
+        // A point (or direction, without τ) of the camera frame under the perturbation δ.
+        let moved = |p: &Vector3<f64>, with_tau: bool| {
+            let p = v3::c::<D>(p);
+            let q = v3::add(p, v3::cross(omega, p));
+            if with_tau { v3::add(q, tau) } else { q }
+        };
+        let (pose, d_delta) = self.with_pose_jacobian(x, v, |pj| (pj.pose, pj.d_delta));
+        let (values, sigma): (Option<Vec<D>>, f64) = match kind {
+            Kind::Circle => {
+                let w = self.obs.views[v].world_mm[k];
+                let p = (pose * Point3::new(w.x, w.y, 0.0)).coords;
+                let m = self.circles[v][k];
+                let q = camera::project(&cam_d, moved(&p, true));
+                (
+                    q.map(|q| vec![q[0] - D::c(m.x), q[1] - D::c(m.y)]),
+                    self.sigma_circle,
+                )
+            }
+            Kind::Stripe => {
+                let q = self.obs.stripes[v][k];
+                let mut key = [0.0; CAMERA_LEN];
+                key.copy_from_slice(&x[..CAMERA_LEN]);
+                let nrm = self.ray_memo[v].get(k).map(|memo| {
+                    memo.get(key, |base| {
+                        let d = cam.pixel_to_distorted(q);
+                        cam.distortion
+                            .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
+                            .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
+                    })
+                });
+                let value = nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
+                    // The ray's derivative by the camera, from the undistortion's implicit
+                    // equation distort(n; k) = ((q − c)/f): one Newton step in dual numbers
+                    // from the solution (its value stays the solution).
+                    let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
+                    let x_d = [
+                        (D::c(q.x) - cam_d[2]) / cam_d[0],
+                        (D::c(q.y) - cam_d[3]) / cam_d[1],
+                    ];
+                    let dist = camera::distort(
+                        [cam_d[4], cam_d[5], cam_d[6], cam_d[7]],
+                        [D::c(nrm.x), D::c(nrm.y)],
+                    );
+                    let res = [dist[0] - x_d[0], dist[1] - x_d[1]];
+                    let ray_xy: [D; 2] = std::array::from_fn(|i| D {
+                        v: nrm[i],
+                        d: std::array::from_fn(|s| {
+                            -(j_inv[(i, 0)] * res[0].d[s] + j_inv[(i, 1)] * res[1].d[s])
+                        }),
+                    });
+                    let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
+                    let o = self.layout.plane();
+                    let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
+                    let np = &self.np;
+                    let normal = v3::normalize(v3::add(
+                        v3::c(&np.n0),
+                        v3::add(
+                            v3::scale(v3::c(&np.e1), ab[0]),
+                            v3::scale(v3::c(&np.e2), ab[1]),
+                        ),
+                    ));
+                    let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
+                    let m = moved(&(pose.rotation * Vector3::z()), false);
+                    let t = moved(&pose.translation.vector, true);
+                    stripe_residual_model(&cam_d, m, t, normal, d_mm, q, ray)
+                });
+                (value.map(|r| vec![r]), self.sigma_stripe)
+            }
+            Kind::Prior(j) => {
+                r[0] = x[self.layout.kin() + j] / self.theta0_prior_sd_deg;
+                jac[0] = 1.0 / self.theta0_prior_sd_deg;
+                return true;
+            }
+        };
+        let params = &self.block_params[b];
+        let n_res = r.len();
+        let Some(values) = values else {
+            r.fill(f64::NAN);
+            jac.fill(0.0);
+            return true;
+        };
+        let n_pose = self.pose_deps[v].len();
+        for (i, val) in values.iter().enumerate() {
+            r[i] = val.v / sigma;
+            let g = val.d.map(|x| x / sigma);
+            for kk in 0..params.len() {
+                jac[kk * n_res + i] = if kk < CAMERA_LEN {
+                    g[SEED_CAM + kk]
+                } else if kk < CAMERA_LEN + n_pose {
+                    let c = kk - CAMERA_LEN;
+                    (0..6).map(|l| g[SEED_OMEGA + l] * d_delta[l][c]).sum()
+                } else {
+                    g[SEED_PLANE + kk - CAMERA_LEN - n_pose]
+                };
+            }
+        }
+        true
     }
 }
 
@@ -561,18 +784,24 @@ fn build<'a>(
         sigma_circle: 0.1,
         sigma_stripe: 0.1,
         theta0_prior_sd_deg: params.theta0_prior_sd_deg,
-        pose_memo: pose_deps
-            .iter()
-            .map(|_| PerturbationMemo::default())
-            .collect(),
+        pose_memo: pose_deps.iter().map(|_| Memo2::default()).collect(),
         pose_deps,
         ray_memo: obs
             .stripes
             .iter()
             .map(|s| s.iter().map(|_| Memo2::default()).collect())
             .collect(),
+        pose_jac: (0..n_views).map(|_| RefCell::new(None)).collect(),
     };
     Ok((problem, x0, fixed))
+}
+
+/// [`lm::jacobian_discrepancy`] of the problem `refine` would solve, at its start: the check
+/// that the dual-number Jacobian is the model's.
+pub fn jacobian_discrepancy(obs: Observations<'_>, start: &Start, params: &Params) -> Result<f64> {
+    let (mut problem, x0, fixed) = build(obs, start, params, false, "joint_refine")?;
+    problem.push_priors(&fixed);
+    Ok(lm::jacobian_discrepancy(&problem, &x0))
 }
 
 /// The Cramér–Rao bound of the joint model at `truth`: the covariance `(JᵀWJ)⁻¹` of the
@@ -636,15 +865,8 @@ pub fn refine(
     let (mut problem, x0, mut fixed) = build(obs, start, params, fix_camera, stage)?;
     let use_plane = problem.layout.plane;
     let identifiability = if problem.layout.kin {
-        let k0 = problem.layout.kin();
         let id = identify(&problem, &x0, &mut fixed, params.min_independence);
-        // Weak priors at the written table on the corrections that are estimated.
-        for j in 0..6 {
-            if !fixed[k0 + j] {
-                problem.blocks.push((0, 0, Kind::Prior(j)));
-                problem.block_params.push(vec![k0 + j]);
-            }
-        }
+        problem.push_priors(&fixed);
         Some(id)
     } else {
         None

@@ -471,6 +471,25 @@ fn kinematic_session(
     (written, joints, robot, views, z)
 }
 
+/// A start off the truth by `nudge` in X and Z, and with a tilted, shifted plane.
+fn nudged_start(camera: Camera, nudge: &Iso3, poses: Vec<Iso3>, z: &Iso3) -> Start {
+    let (n, d) = plane();
+    Start {
+        camera,
+        hand_eye: Some(hand_eye() * nudge),
+        robot_world: Some(nudge * z),
+        poses,
+        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
+    }
+}
+
+fn theta0_params() -> joint_refine::Params {
+    joint_refine::Params {
+        kinematics: joint_refine::KinematicsModel::Theta0,
+        ..Default::default()
+    }
+}
+
 #[test]
 fn joint_refine_theta0_exact() {
     let cam = camera();
@@ -482,25 +501,15 @@ fn joint_refine_theta0_exact() {
         Vector3::new(0.002, -0.001, 0.001),
         Vector3::new(0.3, -0.2, 0.1),
     );
-    let (n, d) = plane();
-    let start = Start {
-        camera: cam,
-        hand_eye: Some(hand_eye() * nudge),
-        robot_world: Some(nudge * z),
-        poses: poses.clone(),
-        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
-    };
-    let params = joint_refine::Params {
-        kinematics: joint_refine::KinematicsModel::Theta0,
-        ..Default::default()
-    };
+    let start = nudged_start(cam, &nudge, poses.clone(), &z);
     let obs = Observations {
         views: &v,
         stripes: &s,
         robot: Some(&robot),
         joints: Some((&written, &joints)),
     };
-    let r = joint_refine::refine(obs, &start, &params, false, "joint_refine").expect("refines");
+    let r = joint_refine::refine(obs, &start, &theta0_params(), false, "joint_refine")
+        .expect("refines");
     let k = r.kinematics.as_ref().expect("kinematics estimated");
     let id = &k.identifiability;
     // θ0_1 is a rotation of Z about the base z axis, θ0_6 one of X about the flange's: held.
@@ -587,4 +596,45 @@ fn identifiability_joint_never_moving() {
     let wrist_only = report(&[1, 2, 3]);
     assert_eq!(wrist_only, [false, false, false, false, true, false]);
     assert_eq!(j4, [false, true, true, true, true, false]);
+}
+
+#[test]
+fn joint_refine_jacobian_is_the_models() {
+    // The dual-number Jacobian against central differences of the residuals, at a start
+    // away from the truth (residuals of several pixels): robot with θ0, robot, bench.
+    let cam = camera();
+    let nudge = iso_from_rotvec(
+        Vector3::new(0.002, -0.001, 0.001),
+        Vector3::new(0.3, -0.2, 0.1),
+    );
+    let error = [0.03, -0.03, 0.02, -0.025, 0.03, -0.02];
+    let (written, joints, robot, poses, z) = kinematic_session(error, None, 6);
+    let v = views(&cam, &poses, true);
+    let s = stripes(&cam, &poses, plane());
+    let start = nudged_start(cam, &nudge, poses.iter().map(|p| nudge * p).collect(), &z);
+    let with_joints = Observations {
+        views: &v,
+        stripes: &s,
+        robot: Some(&robot),
+        joints: Some((&written, &joints)),
+    };
+    let robot_only = Observations {
+        joints: None,
+        ..with_joints
+    };
+    let bench = Observations {
+        robot: None,
+        joints: None,
+        ..with_joints
+    };
+    for (what, obs, params) in [
+        ("robot with θ0", with_joints, theta0_params()),
+        ("robot", robot_only, joint_refine::Params::default()),
+        ("bench", bench, joint_refine::Params::default()),
+    ] {
+        let worst = joint_refine::jacobian_discrepancy(obs, &start, &params).expect("builds");
+        // Central differences at the solver's steps are exact to ~1e-9 of a column's largest
+        // entry (truncation O(h²), round-off ε·|r|/h); a wrong derivative is off by O(1).
+        assert!(worst < 1e-6, "{what}: discrepancy {worst:e}");
+    }
 }

@@ -1,9 +1,10 @@
 //! Levenberg–Marquardt for sparse-in-structure least squares, with the covariance of the result.
 //!
 //! A problem is a set of residual blocks; each block reads a few entries of the parameter
-//! vector (its `params`) and writes a few residuals. The Jacobian is taken per block by forward
-//! differences over that block's parameters only, so its cost grows with the number of
-//! observations, not with observations × parameters. Residuals are expected to be whitened
+//! vector (its `params`) and writes a few residuals. The Jacobian is taken per block, exactly
+//! where the problem gives it ([`Residuals::eval_jacobian`], checked by
+//! [`jacobian_discrepancy`]) and otherwise by forward differences over that block's parameters
+//! only, so its cost grows with the number of observations, not with observations × parameters. Residuals are expected to be whitened
 //! (divided by their noise standard deviation) by the problem, so that `JᵀJ` is the Fisher
 //! information and its inverse the covariance at unit variance.
 
@@ -134,7 +135,7 @@ fn linearise(
     slot: &[usize],
     nf: usize,
 ) -> (DMatrix<f64>, DVector<f64>, f64) {
-    let mut jtj = DMatrix::zeros(nf, nf);
+    let mut upper = vec![0.0; nf * nf];
     let mut jtr = DVector::zeros(nf);
     let mut total = 0.0;
     let mut xw = x.to_vec();
@@ -174,20 +175,55 @@ fn linearise(
             }
         }
         total += r0.iter().map(|r| r * r).sum::<f64>();
+        // The upper triangle only (row-major, `upper[i·nf + j]` for i ≤ j), mirrored below:
+        // this accumulation is most of a linearisation once the Jacobian is exact.
         for (a, &ia) in cols.iter().enumerate() {
             let ja = &jac[a * m..(a + 1) * m];
             jtr[ia] += ja.iter().zip(&r0).map(|(p, q)| p * q).sum::<f64>();
-            for (c, &ic) in cols.iter().enumerate().skip(a) {
-                let jc = &jac[c * m..(c + 1) * m];
+            for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
                 let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
-                jtj[(ia, ic)] += s;
-                if a != c {
-                    jtj[(ic, ia)] += s;
-                }
+                upper[ia.min(ic) * nf + ia.max(ic)] += s;
             }
         }
     }
+    let jtj = DMatrix::from_fn(nf, nf, |i, j| upper[i.min(j) * nf + i.max(j)]);
     (jtj, jtr, total)
+}
+
+/// How far a problem's exact Jacobian ([`Residuals::eval_jacobian`]) is from central
+/// differences at `x`: per parameter, the largest difference over all blocks relative to the
+/// largest entry of its column; the worst parameter's. A check of hand- or dual-number
+/// derivatives, in the manner of Ceres' gradient checker. 0 when the problem has none.
+pub fn jacobian_discrepancy(problem: &impl Residuals, x: &[f64]) -> f64 {
+    let n = problem.n_params();
+    let (mut diff, mut size) = (vec![0.0f64; n], vec![0.0f64; n]);
+    let mut xw = x.to_vec();
+    for b in 0..problem.n_blocks() {
+        let m = problem.block_len(b);
+        let params = problem.block_params(b);
+        let (mut r, mut rp, mut rm) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+        let mut jac = vec![0.0; m * params.len()];
+        if !problem.eval_jacobian(b, x, &mut r, &mut jac) {
+            continue;
+        }
+        for (k, &j) in params.iter().enumerate() {
+            let h = problem.step(j, x[j]);
+            xw[j] = x[j] + h;
+            problem.eval(b, &xw, &mut rp);
+            xw[j] = x[j] - h;
+            problem.eval(b, &xw, &mut rm);
+            xw[j] = x[j];
+            for i in 0..m {
+                let fd = (rp[i] - rm[i]) / (2.0 * h);
+                diff[j] = diff[j].max((jac[k * m + i] - fd).abs());
+                size[j] = size[j].max(fd.abs());
+            }
+        }
+    }
+    diff.iter()
+        .zip(&size)
+        .map(|(d, s)| if *s > 0.0 { d / s } else { *d })
+        .fold(0.0, f64::max)
 }
 
 /// The covariance at unit variance, `(JᵀJ)⁻¹`, at `x` without a step (full size, zero rows and

@@ -3,6 +3,7 @@
 
 use std::cell::Cell;
 
+pub mod dual;
 pub mod homography;
 pub mod lm;
 pub mod params;
@@ -56,71 +57,6 @@ impl<K: Copy + PartialEq, V: Copy> Memo2<K, V> {
     }
 }
 
-/// A memo for what every block of a group computes from the same `N` parameters (a view's
-/// pose from X, Z and θ0): the value at a base point, and at each one-parameter perturbation
-/// of it. A finite-difference Jacobian evaluates the group's blocks at the base and at the same
-/// `N` perturbations, so each is computed once per linearisation instead of once per block.
-/// Any other point (a solver's trial step) goes to a last-value slot, which becomes the base
-/// when it is used again.
-#[derive(Debug)]
-pub struct PerturbationMemo<const N: usize, V: Copy> {
-    base: Cell<Option<([f64; N], V)>>,
-    last: Cell<Option<([f64; N], V)>>,
-    /// Per parameter: its perturbed value and the value there (relative to `base`).
-    single: [Cell<Option<(f64, V)>>; N],
-}
-
-impl<const N: usize, V: Copy> Default for PerturbationMemo<N, V> {
-    fn default() -> Self {
-        Self {
-            base: Cell::new(None),
-            last: Cell::new(None),
-            single: std::array::from_fn(|_| Cell::new(None)),
-        }
-    }
-}
-
-impl<const N: usize, V: Copy> PerturbationMemo<N, V> {
-    /// The value at `key`, computed by `f` on a miss.
-    pub fn get(&self, key: &[f64; N], f: impl FnOnce() -> V) -> V {
-        if let Some((base, v)) = self.base.get() {
-            let mut differs = (0..N).filter(|&i| base[i].to_bits() != key[i].to_bits());
-            match (differs.next(), differs.next()) {
-                (None, _) => return v,
-                (Some(i), None) => {
-                    if let Some((x, v)) = self.single[i].get()
-                        && x.to_bits() == key[i].to_bits()
-                    {
-                        return v;
-                    }
-                    let v = f();
-                    self.single[i].set(Some((key[i], v)));
-                    return v;
-                }
-                _ => {}
-            }
-        }
-        if let Some((k, v)) = self.last.get()
-            && k.iter().zip(key).all(|(a, b)| a.to_bits() == b.to_bits())
-        {
-            // Used twice: the solver's new iterate.
-            self.base.set(Some((k, v)));
-            self.last.set(None);
-            for s in &self.single {
-                s.set(None);
-            }
-            return v;
-        }
-        let v = f();
-        if self.base.get().is_none() {
-            self.base.set(Some((*key, v)));
-        } else {
-            self.last.set(Some((*key, v)));
-        }
-        v
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -136,41 +72,6 @@ mod tests {
             order_statistic(&mut [1.0, f64::NAN, 0.0], 2).map(f64::is_nan),
             Some(true)
         );
-    }
-
-    /// What a finite-difference Jacobian does to a group's memo: the base, then one parameter
-    /// perturbed at a time, over several blocks; then a trial step, taken.
-    #[test]
-    fn perturbation_memo_computes_each_point_once() {
-        let memo: PerturbationMemo<3, f64> = PerturbationMemo::default();
-        let calls = Cell::new(0);
-        let f = |x: &[f64; 3]| {
-            calls.set(calls.get() + 1);
-            x[0] + 10.0 * x[1] + 100.0 * x[2]
-        };
-        let base = [1.0, 2.0, 3.0];
-        for _block in 0..5 {
-            assert_eq!(memo.get(&base, || f(&base)), 321.0);
-            for i in 0..3 {
-                let mut p = base;
-                p[i] += 1e-6;
-                assert_eq!(memo.get(&p, || f(&p)), f(&p));
-            }
-        }
-        // 1 base + 3 perturbations computed by the memo; the asserts' own 15 calls.
-        assert_eq!(calls.get(), 4 + 15);
-        // A trial step (two parameters move): computed, not the base until used again.
-        let trial = [1.5, 2.5, 3.0];
-        calls.set(0);
-        assert_eq!(memo.get(&trial, || f(&trial)), 276.5 + 50.0);
-        assert_eq!(memo.get(&base, || f(&base)), 321.0);
-        assert_eq!(memo.get(&trial, || f(&trial)), 326.5);
-        assert_eq!(calls.get(), 1);
-        // Now the base: its perturbations are new.
-        let mut p = trial;
-        p[2] += 1e-6;
-        assert_eq!(memo.get(&p, || f(&p)), f(&p));
-        assert_eq!(calls.get(), 3);
     }
 
     #[test]
