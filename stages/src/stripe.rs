@@ -63,19 +63,25 @@ pub struct Centres {
     pub width_px: f64,
 }
 
+/// A grey level of a [`Plane`]: the decoded image's own `f32` (scan frames, read as they are)
+/// or `f64` (the board's stripe image less its ambient light). Every computation is in `f64`.
+trait Level: Copy + Default + Into<f64> {}
+impl Level for f32 {}
+impl Level for f64 {}
+
 /// A float image for the profiles.
-struct Plane<'a> {
+struct Plane<'a, P: Level> {
     w: usize,
     h: usize,
-    data: &'a [f64],
+    data: &'a [P],
 }
 
-impl Plane<'_> {
+impl<P: Level> Plane<'_, P> {
     fn at(&self, along_rows: bool, line: usize, k: usize) -> f64 {
         if along_rows {
-            self.data[line * self.w + k]
+            self.data[line * self.w + k].into()
         } else {
-            self.data[k * self.w + line]
+            self.data[k * self.w + line].into()
         }
     }
     fn lines(&self, along_rows: bool) -> (usize, usize) {
@@ -135,14 +141,22 @@ pub fn extract_on_board(
             .collect();
         percentile(sample.clone(), 0.99) - percentile(sample, 0.01)
     };
+    // |∇B| (central differences, /2) above 4% of the range, compared squared, row by row.
+    let limit = (2.0 * 0.04 * range).max(0.0);
+    let limit2 = limit * limit;
     let mut edge = vec![false; w * h];
-    for v in 1..h.saturating_sub(1) {
+    let rows: Vec<&[f32]> = board.data.chunks_exact(w).collect();
+    for (v, e) in edge
+        .chunks_exact_mut(w)
+        .enumerate()
+        .take(h.saturating_sub(1))
+        .skip(1)
+    {
+        let (up, row, down) = (rows[v - 1], rows[v], rows[v + 1]);
         for u in 1..w.saturating_sub(1) {
-            let gx = f64::from(board.at(u + 1, v)) - f64::from(board.at(u - 1, v));
-            let gy = f64::from(board.at(u, v + 1)) - f64::from(board.at(u, v - 1));
-            if (gx * gx + gy * gy).sqrt() * 0.5 > 0.04 * range {
-                edge[v * w + u] = true;
-            }
+            let gx = f64::from(row[u + 1]) - f64::from(row[u - 1]);
+            let gy = f64::from(down[u]) - f64::from(up[u]);
+            e[u] = gx * gx + gy * gy > limit2;
         }
     }
     let plane = Plane { w, h, data: &laser };
@@ -157,11 +171,10 @@ pub fn extract_scan(
     along_rows: bool,
     params: &Params,
 ) -> std::result::Result<Centres, String> {
-    let data: Vec<f64> = image.data.iter().map(|&v| f64::from(v)).collect();
     let plane = Plane {
         w: image.width,
         h: image.height,
-        data: &data,
+        data: &image.data,
     };
     measure(&plane, along_rows, params, None, Some(()))
 }
@@ -173,15 +186,18 @@ pub fn scan_direction(normal_cam: &Vector3<f64>, fu: f64, fv: f64) -> bool {
 }
 
 /// True (rows) when the bright stripe pixels spread more vertically than horizontally.
-fn orientation(p: &Plane<'_>) -> Option<bool> {
-    let top = percentile(p.data.iter().step_by(2).copied().collect(), 0.9995);
+fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
+    let top = percentile(
+        p.data.iter().step_by(2).map(|&x| x.into()).collect(),
+        0.9995,
+    );
     if !(top > 0.0) {
         return None;
     }
     let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     for v in 0..p.h {
         for u in 0..p.w {
-            if p.data[v * p.w + u] > 0.5 * top {
+            if p.data[v * p.w + u].into() > 0.5 * top {
                 let (x, y) = (u as f64, v as f64);
                 n += 1.0;
                 su += x;
@@ -205,29 +221,62 @@ fn orientation(p: &Plane<'_>) -> Option<bool> {
 /// The best ridge of one line: index and response `I(k) − (I(k−w) + I(k+w))/2`, which answers
 /// a narrow stripe fully, a step (a circle's or the sphere's edge) by half its height at most,
 /// and broad shading hardly at all. The first maximum wins.
-fn ridge(line: &[f64], w: usize) -> (usize, f64) {
-    let mut best = (0usize, f64::MIN);
+///
+/// One pass over lanes, each keeping its largest response and where it first had it, without
+/// a branch the compiler cannot vectorise; then the lanes' best, the earliest of equals.
+fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
+    const LANES: usize = 8;
+    let none = (0usize, f64::MIN);
     let n = line.len();
     if n <= 2 * w {
-        return best;
+        return none;
     }
     let (left, mid, right) = (&line[..n - 2 * w], &line[w..n - w], &line[2 * w..]);
-    for (k, ((l, c), r)) in left.iter().zip(mid).zip(right).enumerate() {
-        let v = c - 0.5 * (l + r);
-        if v > best.1 {
-            best = (k + w, v);
+    let response = |l: P, c: P, r: P| c.into() - 0.5 * (l.into() + r.into());
+    let mut best = [f64::MIN; LANES];
+    let mut at = [0usize; LANES];
+    let (l8, c8, r8) = (
+        left.chunks_exact(LANES),
+        mid.chunks_exact(LANES),
+        right.chunks_exact(LANES),
+    );
+    let body = l8.len() * LANES;
+    let tail = l8
+        .remainder()
+        .iter()
+        .zip(c8.remainder())
+        .zip(r8.remainder())
+        .enumerate()
+        .map(|(k, ((l, c), r))| (response(*l, *c, *r), body + k));
+    for (chunk, ((l, c), r)) in l8.zip(c8).zip(r8).enumerate() {
+        for i in 0..LANES {
+            let v = response(l[i], c[i], r[i]);
+            let better = v > best[i];
+            best[i] = if better { v } else { best[i] };
+            at[i] = if better { chunk * LANES + i } else { at[i] };
         }
     }
-    best
+    let (v, k) =
+        best.into_iter()
+            .zip(at)
+            .chain(tail)
+            .fold((f64::MIN, usize::MAX), |(bv, bk), (v, k)| {
+                if v > bv || (v == bv && k < bk) {
+                    (v, k)
+                } else {
+                    (bv, bk)
+                }
+            });
+    if v > f64::MIN { (k + w, v) } else { none }
 }
 
 /// The plane's lines, each contiguous: the data itself along rows, its transpose along
 /// columns (the ridge search reads every pixel twice; strided reads would miss the cache).
-fn lines_of<'a>(p: &Plane<'a>, along_rows: bool) -> std::borrow::Cow<'a, [f64]> {
+fn lines_of<'a, P: Level>(p: &Plane<'a, P>, along_rows: bool) -> std::borrow::Cow<'a, [P]> {
     if along_rows {
         std::borrow::Cow::Borrowed(p.data)
     } else {
-        let mut t = vec![0.0; p.w * p.h];
+        let mut t = vec![P::default(); p.w * p.h];
         for (v, row) in p.data.chunks_exact(p.w).enumerate() {
             for (u, &x) in row.iter().enumerate() {
                 t[u * p.h + v] = x;
@@ -238,12 +287,12 @@ fn lines_of<'a>(p: &Plane<'a>, along_rows: bool) -> std::borrow::Cow<'a, [f64]> 
 }
 
 /// Line `l` of [`lines_of`]'s data, `len` long.
-fn line_of(lines: &[f64], len: usize, l: usize) -> &[f64] {
+fn line_of<P>(lines: &[P], len: usize, l: usize) -> &[P] {
     &lines[l * len..(l + 1) * len]
 }
 
 /// Full width at half height above the local background, in pixels.
-fn fwhm(p: &Plane<'_>, along_rows: bool, line: usize, k: usize, w: usize) -> f64 {
+fn fwhm<P: Level>(p: &Plane<'_, P>, along_rows: bool, line: usize, k: usize, w: usize) -> f64 {
     let (_, len) = p.lines(along_rows);
     let bg = p.at(along_rows, line, k.saturating_sub(w)).min(p.at(
         along_rows,
@@ -264,8 +313,8 @@ fn fwhm(p: &Plane<'_>, along_rows: bool, line: usize, k: usize, w: usize) -> f64
 /// Measures every line's profile: the best ridge, its width checked against the stripe's, the
 /// centroid (re-centred once) over ±`window_sigmas` widths; on the board, windows touching a
 /// print edge are dropped; on the scan, oblique profiles are corrected.
-fn measure(
-    p: &Plane<'_>,
+fn measure<P: Level>(
+    p: &Plane<'_, P>,
     along_rows: bool,
     params: &Params,
     edge: Option<&[bool]>,
@@ -277,7 +326,7 @@ fn measure(
         .data
         .windows(2)
         .step_by(7)
-        .map(|d| (d[1] - d[0]).abs())
+        .map(|d| (d[1].into() - d[0].into()).abs())
         .collect();
     let noise = (percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt()).max(1e-9);
     // First pass with a generous ridge half-width, to find the stripe and its width.
@@ -377,8 +426,8 @@ fn measure(
 /// Centroid of the profile over `centre ± half`, with partial weights at the window's ends so
 /// that it is a continuous function of `centre`. With `local` a linear background through the
 /// window's ends is removed first.
-fn centroid(
-    p: &Plane<'_>,
+fn centroid<P: Level>(
+    p: &Plane<'_, P>,
     along_rows: bool,
     line: usize,
     centre: f64,
@@ -682,6 +731,34 @@ mod tests {
             }
         }
         (data, w, h, c)
+    }
+
+    #[test]
+    fn ridge_is_the_first_maximum() {
+        // Integer grey levels make ties common: the first of equal responses must win, as in
+        // a plain scan, for every length around the lane width.
+        let naive = |line: &[f64], w: usize| {
+            let mut best = (0usize, f64::MIN);
+            for k in w..line.len().saturating_sub(w) {
+                let v = line[k] - 0.5 * (line[k - w] + line[k + w]);
+                if v > best.1 {
+                    best = (k, v);
+                }
+            }
+            best
+        };
+        let mut state = 12345u64;
+        for n in [0, 3, 7, 8, 9, 15, 16, 17, 31, 100, 768] {
+            for w in [1, 2, 6] {
+                let line: Vec<f64> = (0..n)
+                    .map(|_| {
+                        state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                        ((state >> 33) % 5) as f64
+                    })
+                    .collect();
+                assert_eq!(ridge(&line, w), naive(&line, w), "n {n}, w {w}");
+            }
+        }
     }
 
     #[test]
