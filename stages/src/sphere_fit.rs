@@ -150,18 +150,22 @@ impl Rng {
 /// How many points satisfy `inside`, when that is more than `beat` (any count beats `None`);
 /// `None` as soon as the points left cannot make it more. The random searches' candidates
 /// mostly lose, and stop early: the same winner, found in about half the time.
+///
+/// The points are counted in chunks, each without a branch, and the test for giving up runs
+/// between chunks: the same answer as point by point, with a loop the compiler vectorises.
 fn count_beating(
     points: &[Point3<f64>],
     beat: Option<usize>,
     inside: impl Fn(&Point3<f64>) -> bool,
 ) -> Option<usize> {
-    let n = points.len();
+    const CHUNK: usize = 64;
     let mut count = 0;
-    for (k, p) in points.iter().enumerate() {
-        if inside(p) {
-            count += 1;
-        } else if let Some(b) = beat
-            && count + (n - k - 1) <= b
+    let mut left = points.len();
+    for chunk in points.chunks(CHUNK) {
+        count += chunk.iter().map(|p| usize::from(inside(p))).sum::<usize>();
+        left -= chunk.len();
+        if let Some(b) = beat
+            && count + left <= b
         {
             return None;
         }
