@@ -6,7 +6,7 @@
 //! or leave the session through a symbolic link are refused. The reader never writes.
 //!
 //! [`truth`] reads the simulator's `truth.yaml` (for tests and scoring only; the pipeline must
-//! never read it while calibrating). [`write`] writes sessions in the same format.
+//! never read it while calibrating). [`write`](mod@write) writes sessions in the same format.
 
 // Reads files: no indexing that can panic on what they hold.
 #![deny(clippy::indexing_slicing)]
