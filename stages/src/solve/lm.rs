@@ -124,7 +124,7 @@ pub fn cost(problem: &impl Residuals, x: &[f64]) -> f64 {
 /// Gradient-side quantities at x: `JᵀJ`, `Jᵀr`, cost. `slot[j]` maps a parameter to its free
 /// position or `usize::MAX` if fixed.
 ///
-/// Each block's Jacobian is a forward difference over its free parameters (`p + 1`
+/// Without an exact Jacobian, a block's is a forward difference over its free parameters (`p + 1`
 /// evaluations of the block, where central differences took `2p + 1`). Its truncation error,
 /// relative ~1e-6 at the problems' steps, moves neither the solution (which solves `Jᵀr = 0`
 /// with residuals at the noise: a shift of ~1e-6 of a standard deviation; on exact data `r = 0`
