@@ -579,15 +579,16 @@ impl Residuals for Problem<'_> {
             let q = v3::add(p, v3::cross(omega, p));
             if with_tau { v3::add(q, tau) } else { q }
         };
-        let (pose, d_delta) = self.with_pose_jacobian(x, v, |pj| (pj.pose, pj.d_delta));
-        let (values, sigma): (Option<Vec<D>>, f64) = match kind {
+        let pose = || self.with_pose_jacobian(x, v, |pj| pj.pose);
+        // The block's residuals (one or two) before whitening.
+        let (values, sigma): (Option<([D; 2], usize)>, f64) = match kind {
             Kind::Circle => {
                 let w = self.obs.views[v].world_mm[k];
-                let p = (pose * Point3::new(w.x, w.y, 0.0)).coords;
+                let p = (pose() * Point3::new(w.x, w.y, 0.0)).coords;
                 let m = self.circles[v][k];
                 let q = camera::project(&cam_d, moved(&p, true));
                 (
-                    q.map(|q| vec![q[0] - D::c(m.x), q[1] - D::c(m.y)]),
+                    q.map(|q| ([q[0] - D::c(m.x), q[1] - D::c(m.y)], 2)),
                     self.sigma_circle,
                 )
             }
@@ -635,11 +636,12 @@ impl Residuals for Problem<'_> {
                         ),
                     ));
                     let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
+                    let pose = pose();
                     let m = moved(&(pose.rotation * Vector3::z()), false);
                     let t = moved(&pose.translation.vector, true);
                     stripe_residual_model(&cam_d, m, t, normal, d_mm, q, ray)
                 });
-                (value.map(|r| vec![r]), self.sigma_stripe)
+                (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
             }
             Kind::Prior(j) => {
                 r[0] = x[self.layout.kin() + j] / self.theta0_prior_sd_deg;
@@ -649,26 +651,28 @@ impl Residuals for Problem<'_> {
         };
         let params = &self.block_params[b];
         let n_res = r.len();
-        let Some(values) = values else {
+        let Some((values, len)) = values else {
             r.fill(f64::NAN);
             jac.fill(0.0);
             return true;
         };
         let n_pose = self.pose_deps[v].len();
-        for (i, val) in values.iter().enumerate() {
-            r[i] = val.v / sigma;
-            let g = val.d.map(|x| x / sigma);
-            for kk in 0..params.len() {
-                jac[kk * n_res + i] = if kk < CAMERA_LEN {
-                    g[SEED_CAM + kk]
-                } else if kk < CAMERA_LEN + n_pose {
-                    let c = kk - CAMERA_LEN;
-                    (0..6).map(|l| g[SEED_OMEGA + l] * d_delta[l][c]).sum()
-                } else {
-                    g[SEED_PLANE + kk - CAMERA_LEN - n_pose]
-                };
+        self.with_pose_jacobian(x, v, |pj| {
+            for (i, val) in values[..len].iter().enumerate() {
+                r[i] = val.v / sigma;
+                let g = val.d.map(|x| x / sigma);
+                for kk in 0..params.len() {
+                    jac[kk * n_res + i] = if kk < CAMERA_LEN {
+                        g[SEED_CAM + kk]
+                    } else if kk < CAMERA_LEN + n_pose {
+                        let c = kk - CAMERA_LEN;
+                        (0..6).map(|l| g[SEED_OMEGA + l] * pj.d_delta[l][c]).sum()
+                    } else {
+                        g[SEED_PLANE + kk - CAMERA_LEN - n_pose]
+                    };
+                }
             }
-        }
+        });
         true
     }
 }
