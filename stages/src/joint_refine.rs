@@ -391,30 +391,28 @@ impl Problem<'_> {
         }) {
             return f(c);
         }
-        {
-            let pose = self.pose(x, v);
-            let rot_inv = pose.rotation.inverse();
-            let delta = |a: &Iso3| {
-                let rot = a.rotation * rot_inv;
-                let tau = a.translation.vector - rot * pose.translation.vector;
-                let w = rot.scaled_axis();
-                [w.x, w.y, w.z, tau.x, tau.y, tau.z]
-            };
-            let mut d_delta = [[0.0; 3 * POSE_LEN]; 6];
-            let mut xw = x.to_vec();
-            for (i, &j) in deps.iter().enumerate() {
-                let h = self.step(j, x[j]);
-                xw[j] = x[j] + h;
-                let plus = delta(&self.compose_pose(&xw, v));
-                xw[j] = x[j] - h;
-                let minus = delta(&self.compose_pose(&xw, v));
-                xw[j] = x[j];
-                for (row, (p, m)) in d_delta.iter_mut().zip(plus.iter().zip(&minus)) {
-                    row[i] = (p - m) / (2.0 * h);
-                }
+        let pose = self.pose(x, v);
+        let rot_inv = pose.rotation.inverse();
+        let delta = |a: &Iso3| {
+            let rot = a.rotation * rot_inv;
+            let tau = a.translation.vector - rot * pose.translation.vector;
+            let w = rot.scaled_axis();
+            [w.x, w.y, w.z, tau.x, tau.y, tau.z]
+        };
+        let mut d_delta = [[0.0; 3 * POSE_LEN]; 6];
+        let mut xw = x.to_vec();
+        for (i, &j) in deps.iter().enumerate() {
+            let h = self.step(j, x[j]);
+            xw[j] = x[j] + h;
+            let plus = delta(&self.compose_pose(&xw, v));
+            xw[j] = x[j] - h;
+            let minus = delta(&self.compose_pose(&xw, v));
+            xw[j] = x[j];
+            for (row, (p, m)) in d_delta.iter_mut().zip(plus.iter().zip(&minus)) {
+                row[i] = (p - m) / (2.0 * h);
             }
-            f(cell.insert(PoseJacobian { key, pose, d_delta }))
         }
+        f(cell.insert(PoseJacobian { key, pose, d_delta }))
     }
 
     /// Weak priors at the written table on the θ0 corrections that are estimated (not
@@ -627,14 +625,7 @@ impl Residuals for Problem<'_> {
                     let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
                     let o = self.layout.plane();
                     let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
-                    let np = &self.np;
-                    let normal = v3::normalize(v3::add(
-                        v3::c(&np.n0),
-                        v3::add(
-                            v3::scale(v3::c(&np.e1), ab[0]),
-                            v3::scale(v3::c(&np.e2), ab[1]),
-                        ),
-                    ));
+                    let normal = self.np.normal_model(ab[0], ab[1]);
                     let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
                     let pose = pose();
                     let m = moved(&(pose.rotation * Vector3::z()), false);

@@ -7,6 +7,7 @@
 //!   start, so no rotation vector ever nears π (where axis–angle is singular), and the
 //!   covariance of `δr` is that of the rotation about the axes of the outer frame.
 
+use crate::solve::dual::{Real, v3};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
 use crate::camera::{Camera, Distortion, Intrinsics};
@@ -134,6 +135,15 @@ impl NormalParam {
     }
 
     pub fn normal(&self, ab: Vector2<f64>) -> Vector3<f64> {
-        (self.n0 + self.e1 * ab.x + self.e2 * ab.y).normalize()
+        let [x, y, z] = self.normal_model(ab.x, ab.y);
+        Vector3::new(x, y, z)
+    }
+
+    /// [`Self::normal`] over any [`Real`] (dual numbers for a Jacobian).
+    pub fn normal_model<T: Real>(&self, a: T, b: T) -> [T; 3] {
+        v3::normalize(v3::add(
+            v3::c(&self.n0),
+            v3::add(v3::scale(v3::c(&self.e1), a), v3::scale(v3::c(&self.e2), b)),
+        ))
     }
 }
