@@ -23,6 +23,10 @@ pub struct FramePoints {
     /// the geometry of every point of this frame.
     pub camera_base_mm: Point3<f64>,
     pub sheet_normal_base: Vector3<f64>,
+    /// The robot's joint axes at the frame's readings (base frame; axis, origin in mm), as
+    /// [`crate::kinematics::DhChain::joint_axes`] gives them: how the frame's points move with
+    /// its encoder readings. `None` when the session gives flange poses, not readings.
+    pub joint_axes: Option<[(Vector3<f64>, Vector3<f64>); 6]>,
 }
 
 /// Maps one frame's stripe pixels to the base frame.
@@ -51,6 +55,7 @@ pub fn transform(
         pose_base_cam: t,
         camera_base_mm: t * Point3::origin(),
         sheet_normal_base: t.rotation * normal,
+        joint_axes: None,
     })
 }
 
@@ -152,7 +157,7 @@ pub fn points(
                         reason: format!("scan frame {frame} has no robot pose"),
                     }
                 })?;
-                cloud.points.push(<Cloud as crate::stage::Stage>::run(
+                let mut f = <Cloud as crate::stage::Stage>::run(
                     params,
                     Input {
                         frame,
@@ -163,7 +168,9 @@ pub fn points(
                         hand_eye: &hand_eye,
                         pose_base_flange: &t,
                     },
-                )?);
+                )?;
+                f.joint_axes = robot.joint_axes(frame, correction.as_ref());
+                cloud.points.push(f);
             }
             Err(e) => cloud.frames_without_stripe.push((frame, e.clone())),
         }

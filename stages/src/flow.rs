@@ -164,6 +164,22 @@ impl RobotPoses {
             _ => self.pose_base_flange.get(&index).copied(),
         }
     }
+
+    /// The joint axes (base frame) at the readings of pose or frame `index`, through the
+    /// written table plus `theta0_correction_deg` when given; `None` without readings.
+    pub fn joint_axes(
+        &self,
+        index: usize,
+        theta0_correction_deg: Option<&[f64; 6]>,
+    ) -> Option<[(nalgebra::Vector3<f64>, nalgebra::Vector3<f64>); 6]> {
+        let j = self.joints.as_ref()?;
+        let q = j.encoder_deg.get(&index)?;
+        let chain = match theta0_correction_deg {
+            Some(c) => j.chain.with_theta0_offsets(c),
+            None => j.chain,
+        };
+        Some(chain.joint_axes(q))
+    }
 }
 
 /// The scan's points in the base frame, frame by frame.

@@ -52,6 +52,19 @@ impl DhChain {
             .fold(Iso3::identity(), |acc, (row, &q)| acc * row.transform(q))
     }
 
+    /// The six joint axes at `encoder_deg`, in the base frame: joint i turns everything beyond
+    /// it about the z axis of `A_1⋯A_(i−1)`, through that frame's origin. A point p carried by
+    /// the flange moves with reading i as `∂p/∂q_i = (π/180)·ω_i × (p − o_i)` (mm per degree),
+    /// for the returned `(ω_i, o_i)` (unit axis; origin, mm).
+    pub fn joint_axes(&self, encoder_deg: &[f64; 6]) -> [(Vector3<f64>, Vector3<f64>); 6] {
+        let mut frame = Iso3::identity();
+        std::array::from_fn(|i| {
+            let axis = (frame.rotation * Vector3::z(), frame.translation.vector);
+            frame *= self.rows[i].transform(encoder_deg[i]);
+            axis
+        })
+    }
+
     /// The same chain with every θ0 shifted by `delta_deg` (θ0 + δ).
     pub fn with_theta0_offsets(&self, delta_deg: &[f64; 6]) -> Self {
         let mut out = *self;

@@ -12,11 +12,18 @@
 //!    sees the surface at a grazing angle, the stripe's profile is stretched and skewed by the
 //!    curvature (its light falls off with the cosine of incidence across its width), and its
 //!    centre no longer marks the sheet's centre: such points are dropped, and the fit repeated.
-//! 4. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
-//!    form error PF = range of the radial residuals, RMS of the residuals; standard deviations of
-//!    the centre and diameter from the fit.
+//! 4. **The encoders' noise** (when the calibration estimated it, and the frames have joint
+//!    readings): each frame's readings are off by their own small errors, which move all of
+//!    that frame's points together, by about 0.04 mm at 0.005° on the HP3. The plain fit takes
+//!    that for independent point noise: its diameter scatters by several hundredths of a mm and
+//!    its sds are several times too small. The last fit has each frame's six reading errors as
+//!    unknowns under that prior (eliminated frame by frame), and is trimmed again.
+//! 5. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
+//!    form error PF = range of the radial residuals (after each frame's correction, where 4
+//!    applies), RMS of the residuals; standard deviations of the centre and diameter from the
+//!    fit.
 
-use nalgebra::{DMatrix, DVector, Point3, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix6, Point3, Vector3, Vector6};
 
 use crate::solve::lm::{self, Residuals};
 use crate::{Error, Result};
@@ -212,16 +219,50 @@ pub struct Seen {
     pub sheet_normal: Vector3<f64>,
 }
 
-/// Fits the sphere; `certified_mm` is the reference diameter when the session has one, and
-/// `seen` (one per point) enables the geometry cut.
+/// The scan frames' encoder noise, for [`fit`]: each frame's readings are off by an unknown
+/// `u_k` (degrees, independent, sd `sigma_deg` on every joint), which moves all of that
+/// frame's points together.
+#[derive(Debug, Clone, Copy)]
+pub struct Encoders<'a> {
+    pub sigma_deg: f64,
+    /// The frame (index into `axes`) of each point given to [`fit`].
+    pub frame_of: &'a [usize],
+    /// Each frame's joint axes, base frame (axis, origin in mm), as
+    /// [`crate::kinematics::DhChain::joint_axes`] gives them.
+    pub axes: &'a [[(Vector3<f64>, Vector3<f64>); 6]],
+}
+
+/// Fits the sphere; `certified_mm` is the reference diameter when the session has one,
+/// `seen` (one per point) enables the geometry cut, and `encoders` models the frames'
+/// reading errors in the last fit.
 pub fn fit(
     points: &[Point3<f64>],
     seen: Option<&[Seen]>,
     certified_mm: Option<f64>,
     params: &Params,
+    encoders: Option<&Encoders<'_>>,
 ) -> Result<Fit> {
+    let (f, pool) = fit_cut(points, seen, certified_mm, params)?;
+    match encoders {
+        Some(e) if e.sigma_deg > 0.0 => {
+            with_encoder_noise(points, f, &pool, certified_mm, params, e)
+        }
+        _ => Ok(f),
+    }
+}
+
+/// The robust fit and, with `seen`, the geometry cut; also returns the points the cut let
+/// through (all of them without `seen`).
+fn fit_cut(
+    points: &[Point3<f64>],
+    seen: Option<&[Seen]>,
+    certified_mm: Option<f64>,
+    params: &Params,
+) -> Result<(Fit, Vec<usize>)> {
     let first = fit_points(points, certified_mm, params, None)?;
-    let Some(seen) = seen else { return Ok(first) };
+    let Some(seen) = seen else {
+        return Ok((first, (0..points.len()).collect()));
+    };
     let c = first.center_mm;
     let (min_sheet, max_view) = (
         params.min_sheet_angle_deg.to_radians(),
@@ -246,7 +287,7 @@ pub fn fit(
     let mut f = fit_points(&kept, certified_mm, params, Some(start))?;
     f.points = points.len();
     f.kept = f.kept.iter().map(|&k| cut[k]).collect();
-    Ok(f)
+    Ok((f, cut))
 }
 
 /// The sphere through `points`: from `start` (centre, radius), or from the random search.
@@ -278,6 +319,13 @@ fn search(
 ) -> Result<(Point3<f64>, f64)> {
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
     let candidates = without_table(points, params, &mut rng);
+    if candidates.len() < 4 {
+        return Err(degenerate(format!(
+            "{} of {} scan points are off the table plane; a sphere needs 4 or more",
+            candidates.len(),
+            points.len()
+        )));
+    }
     let coords: Vec<[f64; 3]> = candidates.iter().map(|p| [p.x, p.y, p.z]).collect();
     let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&coords)
         .map_err(|e| degenerate(format!("k-d tree: {e:?}")))?;
@@ -369,27 +417,379 @@ fn refine_from(
     let c = Point3::new(x[0], x[1], x[2]);
     let res: Vec<f64> = inl.iter().map(|p| (p - c).norm() - x[3]).collect();
     let n = res.len() as f64;
-    let rms = (res.iter().map(|r| r * r).sum::<f64>() / n).sqrt();
-    let pf =
-        res.iter().copied().fold(f64::MIN, f64::max) - res.iter().copied().fold(f64::MAX, f64::min);
     let cov = s
         .covariance_unit(4)
         .ok_or_else(|| degenerate("the points do not determine the sphere (too small an arc?)"))?;
-    let s2 = rms * rms * n / (n - 4.0).max(1.0);
-    let sd = |j: usize| (cov[(j, j)] * s2).max(0.0).sqrt();
-    let diameter = 2.0 * x[3];
-    Ok(Fit {
+    let s2 = rms_of(&res).powi(2) * n / (n - 4.0).max(1.0);
+    Ok(figures(
+        c,
+        x[3],
+        |j| cov[(j, j)] * s2,
+        &res,
+        certified_mm,
+        idx,
+        points.len(),
+    ))
+}
+
+fn rms_of(res: &[f64]) -> f64 {
+    (res.iter().map(|r| r * r).sum::<f64>() / res.len() as f64).sqrt()
+}
+
+/// The fit of centre `c` and radius `r` with variances `var(j)` of (c, r) and the residuals
+/// of the `kept` points.
+fn figures(
+    c: Point3<f64>,
+    r: f64,
+    var: impl Fn(usize) -> f64,
+    res: &[f64],
+    certified_mm: Option<f64>,
+    kept: Vec<usize>,
+    points: usize,
+) -> Fit {
+    let pf =
+        res.iter().copied().fold(f64::MIN, f64::max) - res.iter().copied().fold(f64::MAX, f64::min);
+    let sd = |j: usize| var(j).max(0.0).sqrt();
+    let diameter = 2.0 * r;
+    Fit {
         center_mm: c,
         diameter_mm: diameter,
         center_sd_mm: [sd(0), sd(1), sd(2)],
         diameter_sd_mm: 2.0 * sd(3),
         ps_mm: certified_mm.map(|d| diameter - d),
         pf_mm: pf,
-        rms_mm: rms,
-        inliers: inl.len(),
-        kept: idx,
-        points: points.len(),
-    })
+        rms_mm: rms_of(res),
+        inliers: kept.len(),
+        kept,
+        points,
+    }
+}
+
+/// The last fit with each frame's reading errors as unknowns. The points of frame k are
+/// `p + G·u_k`, with `G = ∂p/∂q` (3 × 6, mm per degree, from the frame's joint axes) and `u_k`
+/// the frame's reading errors under a prior of sd σ; the fit minimises
+///
+/// ```text
+/// Σ_points (|p + G·u_k − c| − R)² / σ_p²  +  Σ_frames |u_k|² / σ²
+/// ```
+///
+/// by Gauss–Newton with each `u_k` eliminated (a Schur complement per frame), so the cost is
+/// linear in the frames. σ_p, the points' own noise, is estimated from the residuals with
+/// each `u_k` counted as up to 6 parameters. The covariance of (c, R) is the inverse of the
+/// reduced normal matrix: it includes the encoders' noise, which the plain fit leaves out
+/// (the plain fit sees one frame's 0.04 mm displacement as 150 independent errors).
+fn with_encoder_noise(
+    points: &[Point3<f64>],
+    plain: Fit,
+    pool: &[usize],
+    certified_mm: Option<f64>,
+    params: &Params,
+    enc: &Encoders<'_>,
+) -> Result<Fit> {
+    for &k in pool {
+        let f = *enc
+            .frame_of
+            .get(k)
+            .ok_or_else(|| degenerate(format!("point {k} has no frame in the encoder model")))?;
+        if f >= enc.axes.len() {
+            return Err(degenerate(format!(
+                "point {k}'s frame {f} has no joint axes"
+            )));
+        }
+    }
+    // The candidates: the points the geometry cut kept, near the plain fit's sphere (the
+    // plain fit's trim, widened by the encoders' scatter, let worse points in and may have
+    // dropped good ones of a displaced frame); trimmed again below with the frames corrected.
+    let c0 = plain.center_mm;
+    let r0 = plain.diameter_mm / 2.0;
+    let pool: Vec<usize> = pool
+        .iter()
+        .copied()
+        .filter(|&k| ((points[k] - c0).norm() - r0).abs() < 3.0 * params.start_tolerance_mm)
+        .collect();
+    let mut s = nalgebra::Vector4::new(c0.x, c0.y, c0.z, r0);
+    let mut u_of: std::collections::BTreeMap<usize, Vector6<f64>> = Default::default();
+    let mut idx = plain.kept.clone();
+    let mut solved = None;
+    for _ in 0..4 {
+        let (frames, x, sigma_p) = solve_frames(points, &idx, s, &u_of, enc)?;
+        s = x.s;
+        for (f, u) in frames.iter().zip(&x.u) {
+            u_of.insert(f.frame, *u);
+        }
+        let c = Vector3::new(s[0], s[1], s[2]);
+        let residual = |k: usize| {
+            let f = enc.frame_of[k];
+            let p = points[k].coords;
+            let moved = match u_of.get(&f) {
+                Some(u) => p + joint_jacobian(&enc.axes[f], &p) * u,
+                None => p,
+            };
+            (moved - c).norm() - s[3]
+        };
+        let inl: Vec<f64> = idx.iter().map(|&k| residual(k)).collect();
+        let limit = params.trim_sigmas * crate::solve::robust_sigma(&inl).max(1e-9);
+        let next: Vec<usize> = pool
+            .iter()
+            .copied()
+            .filter(|&k| residual(k).abs() <= limit)
+            .collect();
+        let stable = next == idx;
+        solved = Some((frames, x, sigma_p, std::mem::replace(&mut idx, next)));
+        if stable {
+            break;
+        }
+    }
+    let (frames, x, sigma_p, kept) = solved.ok_or_else(|| degenerate("no fit ran"))?;
+    let (x, info) = gauss_newton(&frames, x, sigma_p, enc.sigma_deg)?;
+    let cov = info.try_inverse().ok_or_else(|| {
+        degenerate("the points do not determine the sphere with the encoders' noise")
+    })?;
+    let res: Vec<f64> = frames
+        .iter()
+        .zip(&x.u)
+        .flat_map(|(f, u)| f.residuals(&x.s, u))
+        .collect();
+    let c = Point3::new(x.s[0], x.s[1], x.s[2]);
+    Ok(figures(
+        c,
+        x.s[3],
+        |j| cov[(j, j)],
+        &res,
+        certified_mm,
+        kept,
+        plain.points,
+    ))
+}
+
+/// Groups the points `idx` by frame and solves the sphere and each frame's reading errors from
+/// `s` and the errors `u_of` found so far, with σ_p estimated; returns the frames, the
+/// solution and σ_p.
+fn solve_frames(
+    points: &[Point3<f64>],
+    idx: &[usize],
+    s: nalgebra::Vector4<f64>,
+    u_of: &std::collections::BTreeMap<usize, Vector6<f64>>,
+    enc: &Encoders<'_>,
+) -> Result<(Vec<Frame>, Encoded, f64)> {
+    let mut by_frame: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
+    for &k in idx {
+        by_frame.entry(enc.frame_of[k]).or_default().push(k);
+    }
+    let frames: Vec<Frame> = by_frame
+        .into_iter()
+        .map(|(f, idx)| Frame::new(f, points, &idx, &enc.axes[f]))
+        .collect();
+    let n: usize = frames.iter().map(|f| f.points.len()).sum();
+    let used: usize = frames.iter().map(|f| f.points.len().min(6)).sum();
+    let dof = n.saturating_sub(4 + used);
+    if dof < 10 {
+        return Err(degenerate(format!(
+            "{n} points in {} frames leave {dof} degrees of freedom once each frame's readings are free",
+            frames.len()
+        )));
+    }
+    let mut x = Encoded {
+        s,
+        u: frames
+            .iter()
+            .map(|f| u_of.get(&f.frame).copied().unwrap_or_else(Vector6::zeros))
+            .collect(),
+    };
+    let rms = |x: &Encoded| {
+        let sum_r2: f64 = frames
+            .iter()
+            .zip(&x.u)
+            .flat_map(|(f, u)| f.residuals(&x.s, u))
+            .map(|r| r * r)
+            .sum();
+        (sum_r2 / dof as f64).sqrt()
+    };
+    // Below any stripe's noise; the floor keeps the reduced normal equations well conditioned
+    // on exact data, where each frame's free readings would otherwise cancel the points'
+    // information in the Schur complement.
+    let mut sigma_p = rms(&x).max(MIN_POINT_SD_MM);
+    for _ in 0..5 {
+        x = gauss_newton(&frames, x, sigma_p, enc.sigma_deg)?.0;
+        let next = rms(&x).max(MIN_POINT_SD_MM);
+        let settled = (next / sigma_p - 1.0).abs() < 1e-3;
+        sigma_p = next;
+        if settled {
+            break;
+        }
+    }
+    Ok((frames, x, sigma_p))
+}
+
+/// `∂p/∂q` (3 × 6, mm per degree) of a point `p` moved by the joints of `axes`.
+fn joint_jacobian(
+    axes: &[(Vector3<f64>, Vector3<f64>); 6],
+    p: &Vector3<f64>,
+) -> nalgebra::Matrix3x6<f64> {
+    let per_deg = std::f64::consts::PI / 180.0;
+    let cols: [Vector3<f64>; 6] =
+        std::array::from_fn(|j| axes[j].0.cross(&(p - axes[j].1)) * per_deg);
+    nalgebra::Matrix3x6::from_columns(&cols)
+}
+
+/// The smallest point noise the encoder model assumes, mm.
+const MIN_POINT_SD_MM: f64 = 1e-4;
+
+/// One frame's points and how they move with its readings.
+struct Frame {
+    frame: usize,
+    points: Vec<Vector3<f64>>,
+    /// `∂p/∂q` of each point, mm per degree.
+    g: Vec<nalgebra::Matrix3x6<f64>>,
+}
+
+impl Frame {
+    fn new(
+        frame: usize,
+        points: &[Point3<f64>],
+        idx: &[usize],
+        axes: &[(Vector3<f64>, Vector3<f64>); 6],
+    ) -> Self {
+        let points: Vec<Vector3<f64>> = idx.iter().map(|&k| points[k].coords).collect();
+        let g = points.iter().map(|p| joint_jacobian(axes, p)).collect();
+        Self { frame, points, g }
+    }
+
+    fn residuals<'a>(
+        &'a self,
+        s: &'a nalgebra::Vector4<f64>,
+        u: &'a Vector6<f64>,
+    ) -> impl Iterator<Item = f64> + 'a {
+        let c = Vector3::new(s[0], s[1], s[2]);
+        self.points
+            .iter()
+            .zip(&self.g)
+            .map(move |(p, g)| (p + g * u - c).norm() - s[3])
+    }
+}
+
+/// Sphere (c, R) and each frame's reading errors.
+#[derive(Debug, Clone)]
+struct Encoded {
+    s: nalgebra::Vector4<f64>,
+    u: Vec<Vector6<f64>>,
+}
+
+/// The whitened cost at `x`.
+fn encoded_cost(frames: &[Frame], x: &Encoded, sigma_p: f64, sigma_u: f64) -> f64 {
+    frames
+        .iter()
+        .zip(&x.u)
+        .map(|(f, u)| {
+            f.residuals(&x.s, u)
+                .map(|r| (r / sigma_p).powi(2))
+                .sum::<f64>()
+                + u.norm_squared() / (sigma_u * sigma_u)
+        })
+        .sum()
+}
+
+/// The normal equations at `x` with each frame's `u_k` eliminated: the reduced matrix and
+/// right-hand side of (c, R), and per frame what gives back its step
+/// (`H_uu⁻¹`, `H_su`, `g_u`).
+type Eliminated = (Matrix6<f64>, nalgebra::SMatrix<f64, 4, 6>, Vector6<f64>);
+
+fn reduced_normal_equations(
+    frames: &[Frame],
+    x: &Encoded,
+    sigma_p: f64,
+    sigma_u: f64,
+) -> Result<(
+    nalgebra::Matrix4<f64>,
+    nalgebra::Vector4<f64>,
+    Vec<Eliminated>,
+)> {
+    use nalgebra::{Matrix4, SMatrix, Vector4};
+    let prior = Matrix6::identity() / (sigma_u * sigma_u);
+    let c = Vector3::new(x.s[0], x.s[1], x.s[2]);
+    let mut reduced = Matrix4::zeros();
+    let mut rhs = Vector4::zeros();
+    let mut eliminated = Vec::with_capacity(frames.len());
+    for (f, u) in frames.iter().zip(&x.u) {
+        let mut hss = Matrix4::zeros();
+        let mut hsu = SMatrix::<f64, 4, 6>::zeros();
+        let mut huu = prior;
+        let mut gs = Vector4::zeros();
+        let mut gu = prior * u;
+        for (p, g) in f.points.iter().zip(&f.g) {
+            let v = p + g * u - c;
+            let d = v.norm();
+            if !(d > 0.0) {
+                return Err(degenerate("a scan point sits at the sphere's centre"));
+            }
+            let nrm = v / d;
+            let r = (d - x.s[3]) / sigma_p;
+            let a = Vector4::new(-nrm.x, -nrm.y, -nrm.z, -1.0) / sigma_p;
+            let b = (g.transpose() * nrm) / sigma_p;
+            hss += a * a.transpose();
+            hsu += a * b.transpose();
+            huu += b * b.transpose();
+            gs += a * r;
+            gu += b * r;
+        }
+        let huu_inv = huu
+            .cholesky()
+            .ok_or_else(|| degenerate("a frame's reading errors are not determined"))?
+            .inverse();
+        let k = hsu * huu_inv;
+        reduced += hss - k * hsu.transpose();
+        rhs -= gs - k * gu;
+        eliminated.push((huu_inv, hsu, gu));
+    }
+    Ok((reduced, rhs, eliminated))
+}
+
+/// Gauss–Newton on the frames' problem with step halving; returns the solution and the
+/// reduced normal matrix of (c, R) there (whitened: its inverse is the covariance).
+fn gauss_newton(
+    frames: &[Frame],
+    mut x: Encoded,
+    sigma_p: f64,
+    sigma_u: f64,
+) -> Result<(Encoded, nalgebra::Matrix4<f64>)> {
+    let mut cost = encoded_cost(frames, &x, sigma_p, sigma_u);
+    if !cost.is_finite() {
+        return Err(degenerate("the sphere's residuals are not finite"));
+    }
+    for _ in 0..50 {
+        let (reduced, rhs, eliminated) = reduced_normal_equations(frames, &x, sigma_p, sigma_u)?;
+        let ds = reduced
+            .cholesky()
+            .ok_or_else(|| degenerate("the points do not determine the sphere"))?
+            .solve(&rhs);
+        let du: Vec<Vector6<f64>> = eliminated
+            .iter()
+            .map(|(hi, hsu, gu)| -(hi * (gu + hsu.transpose() * ds)))
+            .collect();
+        let mut step = 1.0;
+        let mut accepted = None;
+        for _ in 0..20 {
+            let trial = Encoded {
+                s: x.s + ds * step,
+                u: x.u.iter().zip(&du).map(|(u, d)| u + d * step).collect(),
+            };
+            let tc = encoded_cost(frames, &trial, sigma_p, sigma_u);
+            if tc <= cost {
+                accepted = Some((trial, tc));
+                break;
+            }
+            step *= 0.5;
+        }
+        let Some((trial, tc)) = accepted else { break };
+        let done = ds.norm() * step < 1e-10 || cost - tc <= 1e-12 * cost;
+        x = trial;
+        cost = tc;
+        if done {
+            break;
+        }
+    }
+    let (reduced, _, _) = reduced_normal_equations(frames, &x, sigma_p, sigma_u)?;
+    Ok((x, reduced))
 }
 
 /// How the fitted sphere moves with the calibration: `G = ∂(centre, radius)/∂θ` (4 × p) for
@@ -440,6 +840,8 @@ pub struct Input<'a> {
     pub seen: Option<&'a [Seen]>,
     /// The certified diameter, when the session has a reference.
     pub certified_mm: Option<f64>,
+    /// The frames' encoder noise, when it is to be modelled.
+    pub encoders: Option<Encoders<'a>>,
 }
 
 impl crate::stage::Stage for SphereFit {
@@ -448,7 +850,13 @@ impl crate::stage::Stage for SphereFit {
     type Input<'a> = Input<'a>;
     type Output = Fit;
     fn run(params: &Params, i: Input<'_>) -> Result<Fit> {
-        fit(i.points, i.seen, i.certified_mm, params)
+        fit(
+            i.points,
+            i.seen,
+            i.certified_mm,
+            params,
+            i.encoders.as_ref(),
+        )
     }
 }
 
@@ -507,7 +915,28 @@ pub fn scan(
             )
         })
         .collect();
-    let sphere = fit(&all, Some(&seen), certified_mm, params)?;
+    // The encoders' noise, as the calibration estimated it, moves each frame's points
+    // together; with the frames' joint axes the fit models it.
+    let sigma_deg = calibration
+        .and_then(|c| c.refined.kinematics.as_ref())
+        .and_then(|k| k.encoder_sigma_deg)
+        .filter(|s| *s > 0.0);
+    let axes: Option<Vec<_>> = cloud.points.iter().map(|f| f.joint_axes).collect();
+    let frame_of: Vec<usize> = cloud
+        .points
+        .iter()
+        .enumerate()
+        .flat_map(|(k, f)| std::iter::repeat_n(k, f.base_mm.len()))
+        .collect();
+    let encoders = match (sigma_deg, &axes) {
+        (Some(sigma_deg), Some(axes)) => Some(Encoders {
+            sigma_deg,
+            frame_of: &frame_of,
+            axes,
+        }),
+        _ => None,
+    };
+    let sphere = fit(&all, Some(&seen), certified_mm, params, encoders.as_ref())?;
     let scan = crate::calibrate::Scan {
         frames: cloud.frames,
         frames_without_stripe: cloud.frames_without_stripe.clone(),

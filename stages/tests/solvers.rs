@@ -400,15 +400,180 @@ fn sphere_fit_exact_with_table() {
             c.z - r,
         ));
     }
-    let f =
-        sphere_fit::fit(&pts, None, Some(2.0 * r), &sphere_fit::Params::default()).expect("fits");
+    let f = sphere_fit::fit(
+        &pts,
+        None,
+        Some(2.0 * r),
+        &sphere_fit::Params::default(),
+        None,
+    )
+    .expect("fits");
     assert!((f.center_mm - c).norm() < 1e-9, "{:?}", f.center_mm);
     assert!((f.diameter_mm - 2.0 * r).abs() < 1e-9);
     assert!(f.ps_mm.expect("certified").abs() < 1e-9 && f.pf_mm < 1e-9);
     // Too few points: an error that says so.
-    let e =
-        sphere_fit::fit(&pts[..5], None, None, &sphere_fit::Params::default()).expect_err("few");
+    let e = sphere_fit::fit(&pts[..5], None, None, &sphere_fit::Params::default(), None)
+        .expect_err("few");
     assert!(e.to_string().contains("at least 10"), "{e}");
+}
+
+/// Gaussian draws for the tests (xorshift64*, Box–Muller): the same numbers on every machine.
+struct Normal(u64);
+
+impl Normal {
+    fn uniform(&mut self) -> f64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        ((self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn draw(&mut self) -> f64 {
+        let (a, b) = (self.uniform(), self.uniform());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// A scan of a sphere by 60 frames of 100 points each: frame k's points are an arc where a
+/// plane (normal along base x, swept across ±0.9 R) meets the sphere, carried by the flange at
+/// readings q_k of the HP3 arm. The readings written are off by `u_k` (drawn with sd
+/// `encoder_sd_deg`), which moves the frame's points rigidly; the points get isotropic noise
+/// `point_sd_mm`. Returns the points, each point's frame and each frame's joint axes at the
+/// written readings.
+#[allow(clippy::type_complexity)]
+fn encoder_scan(
+    c: Point3<f64>,
+    r: f64,
+    encoder_sd_deg: f64,
+    point_sd_mm: f64,
+    rng: &mut Normal,
+) -> (
+    Vec<Point3<f64>>,
+    Vec<usize>,
+    Vec<[(Vector3<f64>, Vector3<f64>); 6]>,
+) {
+    let chain = hp3();
+    let theta_c = [10.0, 10.0, -20.0, 30.0, -60.0, 40.0];
+    let (mut pts, mut frame_of, mut axes) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..60 {
+        let t = k as f64 / 59.0;
+        let q_true: [f64; 6] = std::array::from_fn(|j| {
+            theta_c[j] + chain.rows[j].theta0_deg + if j == 0 { 4.0 * t } else { 0.0 }
+        });
+        let u: [f64; 6] = std::array::from_fn(|_| encoder_sd_deg * rng.draw());
+        let q_written: [f64; 6] = std::array::from_fn(|j| q_true[j] + u[j]);
+        let ax = chain.joint_axes(&q_written);
+        let moved = chain.pose_base_flange(&q_written) * chain.pose_base_flange(&q_true).inverse();
+        let h = r * (1.8 * t - 0.9);
+        let rho = (r * r - h * h).sqrt();
+        for i in 0..100 {
+            let phi = (-70.0 + 140.0 * i as f64 / 99.0_f64).to_radians();
+            let p = c + Vector3::new(h, rho * phi.sin(), rho * phi.cos());
+            let p = moved * p;
+            let noise = Vector3::new(rng.draw(), rng.draw(), rng.draw()) * point_sd_mm;
+            pts.push(p + noise);
+            frame_of.push(k);
+        }
+        axes.push(ax);
+    }
+    (pts, frame_of, axes)
+}
+
+#[test]
+fn joint_axes_are_the_chains_derivative() {
+    // ∂p/∂q_i by central differences of the chain (1e-4°: truncation ~1e-12 mm/°) against
+    // (π/180)·ω_i × (p − o_i), for a point carried 200 mm beyond the flange.
+    let chain = hp3();
+    let q = [12.0, 25.0, -40.0, 30.0, -60.0, 40.0];
+    let p_flange = Point3::new(30.0, -20.0, 200.0);
+    let axes = chain.joint_axes(&q);
+    for (i, (w, o)) in axes.iter().enumerate() {
+        let (mut qp, mut qm) = (q, q);
+        qp[i] += 1e-4;
+        qm[i] -= 1e-4;
+        let fd = (chain.pose_base_flange(&qp) * p_flange - chain.pose_base_flange(&qm) * p_flange)
+            / 2e-4;
+        let p = chain.pose_base_flange(&q) * p_flange;
+        let model = w.cross(&(p.coords - o)) * std::f64::consts::PI / 180.0;
+        assert!(
+            (fd - model).norm() < 1e-7,
+            "joint {}: {fd:?} vs {model:?}",
+            i + 1
+        );
+        assert!((w.norm() - 1.0).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn sphere_fit_with_encoder_noise() {
+    let c = Point3::new(520.0, 10.0, -327.57);
+    let r = 22.4307;
+    let params = sphere_fit::Params::default();
+    let sigma_deg = 0.005;
+    // Exact data (readings as written, no point noise), fitted as if the readings had 0.005° of
+    // noise: the sphere to 1e-9 mm, the frames' corrections left at 0.
+    let mut rng = Normal(7);
+    let (pts, frame_of, axes) = encoder_scan(c, r, 0.0, 0.0, &mut rng);
+    let enc = sphere_fit::Encoders {
+        sigma_deg,
+        frame_of: &frame_of,
+        axes: &axes,
+    };
+    let f = sphere_fit::fit(&pts, None, Some(2.0 * r), &params, Some(&enc)).expect("fits");
+    assert!((f.center_mm - c).norm() < 1e-9, "{:?}", f.center_mm - c);
+    assert!(
+        (f.diameter_mm - 2.0 * r).abs() < 1e-9,
+        "{}",
+        f.diameter_mm - 2.0 * r
+    );
+
+    // Noisy: the true rigid displacements and 5 µm of point noise, 12 seeds. The diameter
+    // comes back several times better than the plain fit's, and the reported sds are honest
+    // (normalised squared error of the diameter and centre near 1; the plain fit's sds, which
+    // take a frame's common displacement for independent errors, are too small).
+    let (mut e_plain, mut e_enc, mut nse, mut nse_plain) = (0.0, 0.0, 0.0, 0.0);
+    let seeds = 12;
+    for seed in 0..seeds {
+        let mut rng = Normal(1000 + seed);
+        let (pts, frame_of, axes) = encoder_scan(c, r, sigma_deg, 0.005, &mut rng);
+        let enc = sphere_fit::Encoders {
+            sigma_deg,
+            frame_of: &frame_of,
+            axes: &axes,
+        };
+        let f = sphere_fit::fit(&pts, None, Some(2.0 * r), &params, Some(&enc)).expect("fits");
+        let p = sphere_fit::fit(&pts, None, Some(2.0 * r), &params, None).expect("fits");
+        let (de, dp) = (f.diameter_mm - 2.0 * r, p.diameter_mm - 2.0 * r);
+        e_enc += de * de;
+        e_plain += dp * dp;
+        let dc = f.center_mm - c;
+        nse += ((de / f.diameter_sd_mm).powi(2)
+            + (0..3)
+                .map(|k| (dc[k] / f.center_sd_mm[k]).powi(2))
+                .sum::<f64>())
+            / 4.0;
+        nse_plain += (dp / p.diameter_sd_mm).powi(2);
+    }
+    let n = seeds as f64;
+    let (rms_enc, rms_plain) = ((e_enc / n).sqrt(), (e_plain / n).sqrt());
+    let (nse, nse_plain) = (nse / n, nse_plain / n);
+    eprintln!(
+        "diameter RMS error: {rms_enc:.5} mm modelled, {rms_plain:.5} mm plain; NSE {nse:.2} modelled, {nse_plain:.1} plain"
+    );
+    assert!(rms_enc < 0.4 * rms_plain, "{rms_enc} vs {rms_plain}");
+    assert!((0.3..3.0).contains(&nse), "NSE {nse}");
+    assert!(nse_plain > 3.0, "plain NSE {nse_plain}");
+
+    // Too few points for the frames' readings to be free: an error that says so.
+    let few: Vec<usize> = (0..pts.len()).filter(|k| k % 20 == 0).collect();
+    let sub: Vec<Point3<f64>> = few.iter().map(|&k| pts[k]).collect();
+    let sub_frames: Vec<usize> = few.iter().map(|&k| frame_of[k]).collect();
+    let enc = sphere_fit::Encoders {
+        sigma_deg,
+        frame_of: &sub_frames,
+        axes: &axes,
+    };
+    let e = sphere_fit::fit(&sub, None, Some(2.0 * r), &params, Some(&enc)).expect_err("few");
+    assert!(e.to_string().contains("degrees of freedom"), "{e}");
 }
 
 /// The HP3 table as written, and a chain with θ0 errors `e` (true θ0 minus written).
