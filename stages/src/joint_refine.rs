@@ -179,6 +179,9 @@ pub struct KinematicFit {
     /// Where the six corrections sit in [`Refined::full_cov`] (`None` when they come from the
     /// pose-space fit, whose covariance is `cov_deg2` alone).
     pub index: Option<usize>,
+    /// Covariance of X `[rot, t]` (rows; rad, mm) with the six corrections (columns; degrees),
+    /// when both come from the pose-space fit (`index` is `None`).
+    pub hand_eye_cross_deg: Option<DMatrix<f64>>,
     pub identifiability: Identifiability,
     /// The encoders' noise estimated from the per-view joint corrections, degrees (`None`
     /// when the readings were taken as exact).
@@ -998,6 +1001,7 @@ pub fn refine(
                 theta0_correction_sd_deg: std::array::from_fn(|j| (!held(j)).then(|| sd(k0 + j))),
                 cov_deg2: cov.view((k0, k0), (6, 6)).into_owned(),
                 index: Some(k0),
+                hand_eye_cross_deg: None,
                 identifiability: id,
                 encoder_sigma_deg: None,
             })
@@ -1249,6 +1253,7 @@ fn kinematic(
         theta0_correction_sd_deg: std::array::from_fn(|j| (!held[j]).then(|| sd(12 + j))),
         cov_deg2: ps.cov.view((12, 12), (6, 6)).into_owned(),
         index: None,
+        hand_eye_cross_deg: Some(ps.cov.view((0, 12), (6, 6)).into_owned()),
         identifiability: id,
         encoder_sigma_deg: Some(ps.encoder_sigma_deg),
     });

@@ -805,14 +805,6 @@ pub fn sensitivity(
     let p0 = points_at(theta);
     let n = p0.len();
     let normals: Vec<Vector3<f64>> = p0.iter().map(|p| (p - center).normalize()).collect();
-    let mut js = DMatrix::zeros(n, 4);
-    for (k, u) in normals.iter().enumerate() {
-        js[(k, 0)] = -u.x;
-        js[(k, 1)] = -u.y;
-        js[(k, 2)] = -u.z;
-        js[(k, 3)] = -1.0;
-    }
-    let jtj_inv = (js.transpose() * &js).try_inverse()?;
     let mut dr = DMatrix::zeros(n, theta.len());
     let mut t = theta.to_vec();
     for j in 0..theta.len() {
@@ -826,6 +818,20 @@ pub fn sensitivity(
             dr[(k, j)] = normals[k].dot(&((pp[k] - pm[k]) / (2.0 * h)));
         }
     }
+    response(&normals, &dr)
+}
+
+/// The linearised geometric fit's response to radial moves `dr` (n × p) of points whose
+/// outward normals are `normals`: `G = −(JᵀJ)⁻¹·Jᵀ·dr` (4 × p), and `(JᵀJ)⁻¹`.
+fn response(normals: &[Vector3<f64>], dr: &DMatrix<f64>) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
+    let mut js = DMatrix::zeros(normals.len(), 4);
+    for (k, u) in normals.iter().enumerate() {
+        js[(k, 0)] = -u.x;
+        js[(k, 1)] = -u.y;
+        js[(k, 2)] = -u.z;
+        js[(k, 3)] = -1.0;
+    }
+    let jtj_inv = (js.transpose() * &js).try_inverse()?;
     let g = -(&jtj_inv * js.transpose() * dr);
     Some((g, jtj_inv))
 }
@@ -949,20 +955,25 @@ pub fn scan(
     })
 }
 
-/// Adds the calibration's own uncertainty (camera, X, plane, with their correlations) to the
-/// sphere's, which the fit alone would understate: `Cov = G·Σθ·Gᵀ + Cov_fit`.
+/// Adds the calibration's own uncertainty to the sphere's, which the fit alone would
+/// understate: `Cov = G·Σ·Gᵀ + Cov_fit`, over the camera, X, the laser plane and the θ0
+/// corrections where they were estimated. Where one fit gave them all (the one-stage problem),
+/// Σ has their correlations; after the pose-space fit, the camera and the plane come from the
+/// images and X and θ0 from the views' poses, and the two groups are taken as independent.
 fn with_calibration_uncertainty(
     mut scan: crate::calibrate::Scan,
     refined: &crate::joint_refine::Refined,
 ) -> crate::calibrate::Scan {
     use crate::cloud;
-    let (Some(x), Some((n, d)), Some(xi), Some(pi), Some((e1, e2))) = (
+    let (Some(x), Some((n, d)), Some(pi), Some((e1, e2))) = (
         refined.hand_eye,
         refined.plane,
-        refined.x_index,
         refined.plane_index,
         refined.plane_basis,
     ) else {
+        return scan;
+    };
+    let Some(sigma) = calibration_covariance(refined, pi) else {
         return scan;
     };
     let kept = scan.kept_observations(&x);
@@ -973,7 +984,17 @@ fn with_calibration_uncertainty(
     let Some((g, _)) = sensitivity(&at, &theta, &cloud::THETA_STEPS, &scan.sphere.center_mm) else {
         return scan;
     };
-    let sigma = cloud::theta_covariance(&refined.full_cov, xi, pi);
+    let g = if sigma.nrows() > cloud::THETA_LEN {
+        let Some(gc) = theta0_response(&scan) else {
+            return scan;
+        };
+        let mut both = DMatrix::zeros(4, cloud::THETA_LEN + 6);
+        both.columns_mut(0, cloud::THETA_LEN).copy_from(&g);
+        both.columns_mut(cloud::THETA_LEN, 6).copy_from(&gc);
+        both
+    } else {
+        g
+    };
     let cal = &g * sigma * g.transpose();
     let s = &mut scan.sphere;
     for k in 0..3 {
@@ -981,4 +1002,74 @@ fn with_calibration_uncertainty(
     }
     s.diameter_sd_mm = (s.diameter_sd_mm.powi(2) + 4.0 * cal[(3, 3)].max(0.0)).sqrt();
     scan
+}
+
+/// The covariance of `[camera (8), X (6), plane (3)]` (the order of `cloud::THETA_STEPS`), then
+/// the six θ0 corrections (degrees) when the calibration estimated them; `None` without X's.
+fn calibration_covariance(
+    r: &crate::joint_refine::Refined,
+    plane_index: usize,
+) -> Option<DMatrix<f64>> {
+    let full = &r.full_cov;
+    let kin = r.kinematics.as_ref();
+    if let Some(xi) = r.x_index {
+        let mut idx: Vec<usize> = (0..8)
+            .chain(xi..xi + 6)
+            .chain(plane_index..plane_index + 3)
+            .collect();
+        if let Some(k0) = kin.and_then(|k| k.index) {
+            idx.extend(k0..k0 + 6);
+        }
+        return Some(DMatrix::from_fn(idx.len(), idx.len(), |a, b| {
+            full[(idx[a], idx[b])]
+        }));
+    }
+    // X (and θ0) from the pose-space fit; the camera and the plane from the images.
+    let xz = r.hand_eye_cov.as_ref()?;
+    let theta0 = kin
+        .filter(|k| k.index.is_none())
+        .and_then(|k| Some((&k.cov_deg2, k.hand_eye_cross_deg.as_ref()?)));
+    let len = crate::cloud::THETA_LEN + if theta0.is_some() { 6 } else { 0 };
+    let mut s = DMatrix::zeros(len, len);
+    let from: Vec<usize> = (0..8).chain(plane_index..plane_index + 3).collect();
+    let to: Vec<usize> = (0..8).chain(14..17).collect();
+    for (a, &fa) in from.iter().enumerate() {
+        for (b, &fb) in from.iter().enumerate() {
+            s[(to[a], to[b])] = full[(fa, fb)];
+        }
+    }
+    s.view_mut((8, 8), (6, 6))
+        .copy_from(&xz.view((0, 0), (6, 6)));
+    if let Some((c, cross)) = theta0 {
+        let t0 = crate::cloud::THETA_LEN;
+        s.view_mut((t0, t0), (6, 6)).copy_from(c);
+        s.view_mut((8, t0), (6, 6)).copy_from(cross);
+        s.view_mut((t0, 8), (6, 6)).copy_from(&cross.transpose());
+    }
+    Some(s)
+}
+
+/// `G_c = ∂(centre, radius)/∂c` (4 × 6, per degree) for the θ0 corrections: a kept point
+/// moves by `∂p/∂c_j = −(π/180)·ω_j × (p − o_j)` (θ = reading − θ0) with its frame's joint
+/// axes. `None` when a frame has no joint readings.
+fn theta0_response(scan: &crate::calibrate::Scan) -> Option<DMatrix<f64>> {
+    let mut at: Vec<(Point3<f64>, usize)> = Vec::new();
+    for (f, frame) in scan.points.iter().enumerate() {
+        at.extend(frame.base_mm.iter().map(|&p| (p, f)));
+    }
+    let c = scan.sphere.center_mm;
+    let kept = &scan.sphere.kept;
+    let mut normals = Vec::with_capacity(kept.len());
+    let mut dr = DMatrix::zeros(kept.len(), 6);
+    for (row, &k) in kept.iter().enumerate() {
+        let (p, f) = *at.get(k)?;
+        let axes = scan.points[f].joint_axes?;
+        let n = (p - c).normalize();
+        let jac = joint_jacobian(&axes, &p.coords);
+        for j in 0..6 {
+            dr[(row, j)] = -n.dot(&jac.column(j));
+        }
+        normals.push(n);
+    }
+    Some(response(&normals, &dr)?.0)
 }

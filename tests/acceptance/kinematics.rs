@@ -48,6 +48,10 @@ struct Errors {
     /// The sphere centre in the board's frame (Z⁻¹·c), where no gauge enters.
     centre_board_mm: f64,
     diameter_mm: f64,
+    /// The diameter's reported sd (mm).
+    diameter_sd_mm: f64,
+    /// The centre's error against its reported sd, squared and averaged over the 3 axes.
+    centre_nse: f64,
 }
 
 fn errors(cal: &Calibration, truth: &Truth, chain: &DhChain, error: &[f64; 6]) -> Errors {
@@ -83,6 +87,11 @@ fn errors(cal: &Calibration, truth: &Truth, chain: &DhChain, error: &[f64; 6]) -
             - truth.robot_world.expect("Z truth").inverse() * Point3::from(sphere.center_base_mm))
         .norm(),
         diameter_mm: (scan.sphere.diameter_mm - sphere.diameter_mm).abs(),
+        diameter_sd_mm: scan.sphere.diameter_sd_mm,
+        centre_nse: (0..3)
+            .map(|k| ((scan.sphere.center_mm - c_true)[k] / scan.sphere.center_sd_mm[k]).powi(2))
+            .sum::<f64>()
+            / 3.0,
     }
 }
 
@@ -176,8 +185,9 @@ fn theta0_recovered_with_exact_encoders() {
 
 #[test]
 fn theta0_with_encoder_noise_is_estimated_honestly() {
-    // The same with 0.005° of noise on every reading: the noise, not the method, limits θ0_2
-    // and θ0_3 (their sd is about 0.008° on 20 poses); what is claimed is what is reported.
+    // The same with 0.005° of noise on every reading: the noise and the spread of joint 1 that
+    // one board position allows, not the method, limit θ0_2 and θ0_3 (their sd is about 0.008°
+    // on 20 poses); what is claimed is what is reported.
     let v = run(&[1, 2, 3, 4, 5, 6], ERROR_DEG, 0.005);
     for r in &v {
         assert!(
@@ -191,7 +201,27 @@ fn theta0_with_encoder_noise_is_estimated_honestly() {
     }
     let nse = theta0_nse(&v);
     assert!((0.4..2.0).contains(&nse), "θ0 NSE {nse}");
-    // The correction removes most of the kinematic error from X, Z and the sphere centre.
+    // The scan's own encoder noise (each frame displaced by about 0.04 mm) is modelled in the
+    // sphere fit with the noise the calibration found: the diameter target (≤ 0.01 mm) holds.
+    // Without the model the error was about 0.045 mm against a reported 0.005 (normalised
+    // squared error about 30); what is left, about +0.004 mm, is mostly the stripe's bias on
+    // the ball (docs/calibration.md), which no sd covers, so the bound is loose.
+    let diameter = mean(&v, true, |e| e.diameter_mm);
+    let d_nse = v
+        .iter()
+        .map(|r| (r.0.diameter_mm / r.0.diameter_sd_mm).powi(2))
+        .sum::<f64>()
+        / v.len() as f64;
+    // The centre's sd includes the calibration's own, θ0's among it.
+    let c_nse = mean(&v, true, |e| e.centre_nse);
+    eprintln!(
+        "diameter: {diameter:.4} mm with the correction, NSE {d_nse:.2}; centre NSE {c_nse:.2}"
+    );
+    assert!(diameter <= 0.01, "diameter {diameter} mm");
+    assert!(d_nse < 8.0, "diameter NSE {d_nse}");
+    assert!((0.2..3.0).contains(&c_nse), "centre NSE {c_nse}");
+    // The correction removes most of the kinematic error from X, Z and the sphere, and the
+    // encoder model most of the scan's.
     for (what, f) in [
         (
             "X translation",
@@ -203,6 +233,7 @@ fn theta0_with_encoder_noise_is_estimated_honestly() {
         ("sphere centre (board frame)", &|e: &Errors| {
             e.centre_board_mm
         }),
+        ("sphere diameter", &|e: &Errors| e.diameter_mm),
     ] {
         let (on, off) = (mean(&v, true, f), mean(&v, false, f));
         eprintln!("{what}: {on:.4} with the correction, {off:.4} without");
