@@ -2,8 +2,8 @@
 //!
 //! 1. **Start.** The table is removed first: the plane that random triples of points find
 //!    holding the most points (when it holds a fifth of them or more). Then random samples of
-//!    4 nearby points (a seed and three of its neighbours within a sphere's diameter, from a
-//!    kiddo k-d tree) give algebraic spheres (`|p|² + D·p + E = 0`, linear); the one that
+//!    4 nearby points (a seed and three points drawn among those within a sphere's diameter
+//!    of it) give algebraic spheres (`|p|² + D·p + E = 0`, linear); the one that
 //!    explains most points within a tolerance — and, with a certificate, has about its
 //!    diameter — wins.
 //! 2. **Geometric least squares** of the radial residuals `|p − c| − r` over the inliers,
@@ -310,6 +310,9 @@ fn fit_points(
     refine_from(points, certified_mm, params, (c0, r0))
 }
 
+/// Draws per neighbour before a seed is given up as isolated.
+const NEIGHBOUR_TRIES: usize = 64;
+
 /// The random search for a start: the table removed, then the algebraic sphere of 4 nearby
 /// points that explains the most points.
 fn search(
@@ -326,26 +329,28 @@ fn search(
             points.len()
         )));
     }
-    let coords: Vec<[f64; 3]> = candidates.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let tree: kiddo::ImmutableKdTree<f64, 3> = kiddo::ImmutableKdTree::new_from_slice(&coords)
-        .map_err(|e| degenerate(format!("k-d tree: {e:?}")))?;
     let reach = certified_mm.unwrap_or(50.0);
+    let reach2 = reach * reach;
     let mut best: Option<(usize, Point3<f64>, f64)> = None;
     for _ in 0..params.samples {
         let seed = candidates[rng.below(candidates.len())];
-        let near: Vec<usize> = tree
-            .query(&[seed.x, seed.y, seed.z])
-            .within::<kiddo::SquaredEuclidean<f64>>(reach * reach)
-            .unsorted()
-            .execute()
-            .into_iter()
-            .map(|r| r.item as usize)
-            .collect();
-        if near.len() < 4 {
+        // Three points drawn uniformly among the candidates within `reach` of the seed, by
+        // rejection: once the table is gone nearly every candidate is on the ball, so a draw
+        // or two finds one, where listing the neighbourhood (a k-d tree query) returned most
+        // of the cloud for every sample. A seed with too few neighbours is skipped.
+        let mut s = vec![seed];
+        for _ in 0..3 {
+            let near = (0..NEIGHBOUR_TRIES)
+                .map(|_| candidates[rng.below(candidates.len())])
+                .find(|p| (p - seed).norm_squared() <= reach2);
+            match near {
+                Some(p) => s.push(p),
+                None => break,
+            }
+        }
+        if s.len() < 4 {
             continue;
         }
-        let mut s = vec![seed];
-        s.extend((0..3).map(|_| candidates[near[rng.below(near.len())]]));
         let Some((c, r)) = algebraic(&s) else {
             continue;
         };
