@@ -9,7 +9,7 @@
 //! Joint values in and out of this module are raw encoder readings in degrees, as the files
 //! store them; the offset θ0 is applied here and nowhere else.
 
-use nalgebra::{Matrix6, Vector3, Vector6};
+use nalgebra::{Matrix3x6, Matrix6, Vector3, Vector6};
 
 use crate::geometry::{Iso3, rot_x, rot_z, translation};
 use crate::{Error, Result};
@@ -183,6 +183,18 @@ impl DhChain {
 pub fn wrap_deg(a: f64) -> f64 {
     let w = (a + 180.0).rem_euclid(360.0) - 180.0;
     if w <= -180.0 { w + 360.0 } else { w }
+}
+
+/// `∂p/∂q` (3 × 6, mm per degree) of a point `p` (base frame, mm) carried by the flange, for
+/// the joint axes [`DhChain::joint_axes`] returned: column i is `(π/180)·ω_i × (p − o_i)`.
+pub fn point_jacobian(
+    axes: &[(Vector3<f64>, Vector3<f64>); 6],
+    p: &Vector3<f64>,
+) -> Matrix3x6<f64> {
+    let per_deg = std::f64::consts::PI / 180.0;
+    let cols: [Vector3<f64>; 6] =
+        std::array::from_fn(|j| axes[j].0.cross(&(p - axes[j].1)) * per_deg);
+    Matrix3x6::from_columns(&cols)
 }
 
 #[cfg(test)]

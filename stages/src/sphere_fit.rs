@@ -25,6 +25,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix6, Point3, Vector3, Vector6};
 
+use crate::kinematics::point_jacobian;
 use crate::solve::lm::{self, Residuals};
 use crate::{Error, Result};
 
@@ -512,23 +513,31 @@ fn with_encoder_noise(
         .copied()
         .filter(|&k| ((points[k] - c0).norm() - r0).abs() < 3.0 * params.start_tolerance_mm)
         .collect();
+    // Each candidate's ∂p/∂q, computed once for every round of the trim.
+    let g_of: JacobianOf = pool
+        .iter()
+        .chain(&plain.kept)
+        .map(|&k| {
+            let f = enc.frame_of[k];
+            (k, point_jacobian(&enc.axes[f], &points[k].coords))
+        })
+        .collect();
     let mut s = nalgebra::Vector4::new(c0.x, c0.y, c0.z, r0);
     let mut u_of: std::collections::BTreeMap<usize, Vector6<f64>> = Default::default();
     let mut idx = plain.kept.clone();
     let mut solved = None;
     for _ in 0..4 {
-        let (frames, x, sigma_p) = solve_frames(points, &idx, s, &u_of, enc)?;
+        let (frames, x, sigma_p) = solve_frames(points, &idx, s, &u_of, enc, &g_of)?;
         s = x.s;
         for (f, u) in frames.iter().zip(&x.u) {
             u_of.insert(f.frame, *u);
         }
         let c = Vector3::new(s[0], s[1], s[2]);
         let residual = |k: usize| {
-            let f = enc.frame_of[k];
             let p = points[k].coords;
-            let moved = match u_of.get(&f) {
-                Some(u) => p + joint_jacobian(&enc.axes[f], &p) * u,
-                None => p,
+            let moved = match (u_of.get(&enc.frame_of[k]), g_of.get(&k)) {
+                (Some(u), Some(g)) => p + g * u,
+                _ => p,
             };
             (moved - c).norm() - s[3]
         };
@@ -576,6 +585,7 @@ fn solve_frames(
     s: nalgebra::Vector4<f64>,
     u_of: &std::collections::BTreeMap<usize, Vector6<f64>>,
     enc: &Encoders<'_>,
+    g_of: &JacobianOf,
 ) -> Result<(Vec<Frame>, Encoded, f64)> {
     let mut by_frame: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
     for &k in idx {
@@ -583,7 +593,7 @@ fn solve_frames(
     }
     let frames: Vec<Frame> = by_frame
         .into_iter()
-        .map(|(f, idx)| Frame::new(f, points, &idx, &enc.axes[f]))
+        .map(|(f, idx)| Frame::new(f, points, &idx, &enc.axes[f], g_of))
         .collect();
     let n: usize = frames.iter().map(|f| f.points.len()).sum();
     let used: usize = frames.iter().map(|f| f.points.len().min(6)).sum();
@@ -626,16 +636,8 @@ fn solve_frames(
     Ok((frames, x, sigma_p))
 }
 
-/// `∂p/∂q` (3 × 6, mm per degree) of a point `p` moved by the joints of `axes`.
-fn joint_jacobian(
-    axes: &[(Vector3<f64>, Vector3<f64>); 6],
-    p: &Vector3<f64>,
-) -> nalgebra::Matrix3x6<f64> {
-    let per_deg = std::f64::consts::PI / 180.0;
-    let cols: [Vector3<f64>; 6] =
-        std::array::from_fn(|j| axes[j].0.cross(&(p - axes[j].1)) * per_deg);
-    nalgebra::Matrix3x6::from_columns(&cols)
-}
+/// Each point's `∂p/∂q` (mm per degree), by index.
+type JacobianOf = std::collections::HashMap<usize, nalgebra::Matrix3x6<f64>>;
 
 /// The smallest point noise the encoder model assumes, mm.
 const MIN_POINT_SD_MM: f64 = 1e-4;
@@ -654,9 +656,17 @@ impl Frame {
         points: &[Point3<f64>],
         idx: &[usize],
         axes: &[(Vector3<f64>, Vector3<f64>); 6],
+        g_of: &JacobianOf,
     ) -> Self {
+        let g = idx
+            .iter()
+            .map(|k| {
+                g_of.get(k)
+                    .copied()
+                    .unwrap_or_else(|| point_jacobian(axes, &points[*k].coords))
+            })
+            .collect();
         let points: Vec<Vector3<f64>> = idx.iter().map(|&k| points[k].coords).collect();
-        let g = points.iter().map(|p| joint_jacobian(axes, p)).collect();
         Self { frame, points, g }
     }
 
@@ -1070,7 +1080,7 @@ fn theta0_response(scan: &crate::calibrate::Scan) -> Option<DMatrix<f64>> {
         let (p, f) = *at.get(k)?;
         let axes = scan.points[f].joint_axes?;
         let n = (p - c).normalize();
-        let jac = joint_jacobian(&axes, &p.coords);
+        let jac = point_jacobian(&axes, &p.coords);
         for j in 0..6 {
             dr[(row, j)] = -n.dot(&jac.column(j));
         }

@@ -481,19 +481,20 @@ fn encoder_scan(
 #[test]
 fn joint_axes_are_the_chains_derivative() {
     // ∂p/∂q_i by central differences of the chain (1e-4°: truncation ~1e-12 mm/°) against
-    // (π/180)·ω_i × (p − o_i), for a point carried 200 mm beyond the flange.
+    // `point_jacobian`'s (π/180)·ω_i × (p − o_i), for a point carried 200 mm beyond the flange.
     let chain = hp3();
     let q = [12.0, 25.0, -40.0, 30.0, -60.0, 40.0];
     let p_flange = Point3::new(30.0, -20.0, 200.0);
     let axes = chain.joint_axes(&q);
-    for (i, (w, o)) in axes.iter().enumerate() {
+    let p = chain.pose_base_flange(&q) * p_flange;
+    let jac = robocal_stages::kinematics::point_jacobian(&axes, &p.coords);
+    for (i, (w, _)) in axes.iter().enumerate() {
         let (mut qp, mut qm) = (q, q);
         qp[i] += 1e-4;
         qm[i] -= 1e-4;
         let fd = (chain.pose_base_flange(&qp) * p_flange - chain.pose_base_flange(&qm) * p_flange)
             / 2e-4;
-        let p = chain.pose_base_flange(&q) * p_flange;
-        let model = w.cross(&(p.coords - o)) * std::f64::consts::PI / 180.0;
+        let model = jac.column(i).into_owned();
         assert!(
             (fd - model).norm() < 1e-7,
             "joint {}: {fd:?} vs {model:?}",
