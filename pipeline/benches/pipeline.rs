@@ -25,7 +25,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group, criterion_main};
+use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group};
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
 use robocal_stages::calibrate::{self, Calibration, Params};
@@ -466,4 +466,10 @@ fn growth(c: &mut Criterion) {
 }
 
 criterion_group!(benches, stages, session, archive, growth);
-criterion_main!(benches);
+
+/// `criterion_main!`, with the allocator set up first as the `robocal` binary sets it.
+fn main() {
+    robocal::memory::keep_freed_memory();
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}

@@ -8,6 +8,7 @@
 //!   parallel through the graph;
 //! - `tables`: the Parquet tables, hive-partitioned, written atomically;
 //! - `report`, `evaluate`: the JSON document of one calibration, and scoring against truth.
+//! - `memory`: the allocator settings of the process (freed image buffers kept for reuse).
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
@@ -16,6 +17,7 @@ pub mod config;
 pub mod dag;
 pub mod error;
 pub mod evaluate;
+pub mod memory;
 pub mod report;
 pub mod run;
 pub mod tables;

@@ -7,6 +7,8 @@ use clap::Parser;
 use robocal::cli;
 
 fn main() -> ExitCode {
+    // Before anything allocates: image buffers are reused, not faulted in afresh per image.
+    robocal::memory::keep_freed_memory();
     let args = cli::Cli::parse();
     match cli::run(args) {
         Ok(code) => code,
