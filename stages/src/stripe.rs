@@ -64,10 +64,30 @@ pub struct Centres {
 }
 
 /// A grey level of a [`Plane`]: the decoded image's own `f32` (scan frames, read as they are)
-/// or `f64` (the board's stripe image less its ambient light). Every computation is in `f64`.
-trait Level: Copy + Default + Into<f64> {}
-impl Level for f32 {}
-impl Level for f64 {}
+/// or `f64` (the board's stripe image less its ambient light). Every computation is in `f64`
+/// but the ridge search's response, `c − (l + r)/2`, which is in the level's own type: twice
+/// the lanes per vector for `f32`, and exact there for the integer grey levels every decoder
+/// but the colour ones gives (below 2²⁴; a luma of RGB is rounded to f32's 1e-7 already).
+trait Level:
+    Copy
+    + Default
+    + Into<f64>
+    + PartialOrd
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+{
+    const HALF: Self;
+    const LOWEST: Self;
+}
+impl Level for f32 {
+    const HALF: Self = 0.5;
+    const LOWEST: Self = f32::MIN;
+}
+impl Level for f64 {
+    const HALF: Self = 0.5;
+    const LOWEST: Self = f64::MIN;
+}
 
 /// A float image for the profiles.
 struct Plane<'a, P: Level> {
@@ -232,9 +252,11 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
         return none;
     }
     let (left, mid, right) = (&line[..n - 2 * w], &line[w..n - w], &line[2 * w..]);
-    let response = |l: P, c: P, r: P| c.into() - 0.5 * (l.into() + r.into());
-    let mut best = [f64::MIN; LANES];
-    let mut at = [0usize; LANES];
+    let response = |l: P, c: P, r: P| c - P::HALF * (l + r);
+    let mut best = [P::LOWEST; LANES];
+    // Chunk indices as u32, as narrow as the f32 responses, so that the selects vectorise
+    // together (a line is far shorter than 2³² pixels).
+    let mut at = [0u32; LANES];
     let (l8, c8, r8) = (
         left.chunks_exact(LANES),
         mid.chunks_exact(LANES),
@@ -247,26 +269,27 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
         .zip(c8.remainder())
         .zip(r8.remainder())
         .enumerate()
-        .map(|(k, ((l, c), r))| (response(*l, *c, *r), body + k));
-    for (chunk, ((l, c), r)) in l8.zip(c8).zip(r8).enumerate() {
+        .map(|(k, ((l, c), r))| (response(*l, *c, *r).into(), body + k));
+    for (chunk, ((l, c), r)) in (0u32..).zip(l8.zip(c8).zip(r8)) {
         for i in 0..LANES {
             let v = response(l[i], c[i], r[i]);
             let better = v > best[i];
             best[i] = if better { v } else { best[i] };
-            at[i] = if better { chunk * LANES + i } else { at[i] };
+            at[i] = if better { chunk } else { at[i] };
         }
     }
-    let (v, k) =
-        best.into_iter()
-            .zip(at)
-            .chain(tail)
-            .fold((f64::MIN, usize::MAX), |(bv, bk), (v, k)| {
-                if v > bv || (v == bv && k < bk) {
-                    (v, k)
-                } else {
-                    (bv, bk)
-                }
-            });
+    let (v, k) = best
+        .into_iter()
+        .map(Into::into)
+        .zip((0..LANES).map(|i| at[i] as usize * LANES + i))
+        .chain(tail)
+        .fold((f64::MIN, usize::MAX), |(bv, bk), (v, k)| {
+            if v > bv || (v == bv && k < bk) {
+                (v, k)
+            } else {
+                (bv, bk)
+            }
+        });
     if v > f64::MIN { (k + w, v) } else { none }
 }
 
@@ -757,6 +780,9 @@ mod tests {
                     })
                     .collect();
                 assert_eq!(ridge(&line, w), naive(&line, w), "n {n}, w {w}");
+                // Scan frames' f32 levels: the same answer, the response exact in f32.
+                let line32: Vec<f32> = line.iter().map(|&x| x as f32).collect();
+                assert_eq!(ridge(&line32, w), naive(&line, w), "f32, n {n}, w {w}");
             }
         }
     }
