@@ -175,19 +175,57 @@ fn linearise(
             }
         }
         total += r0.iter().map(|r| r * r).sum::<f64>();
-        // The upper triangle only (row-major, `upper[i·nf + j]` for i ≤ j), mirrored below:
-        // this accumulation is most of a linearisation once the Jacobian is exact.
-        for (a, &ia) in cols.iter().enumerate() {
-            let ja = &jac[a * m..(a + 1) * m];
-            jtr[ia] += ja.iter().zip(&r0).map(|(p, q)| p * q).sum::<f64>();
-            for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
-                let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
-                upper[ia.min(ic) * nf + ia.max(ic)] += s;
-            }
-        }
+        accumulate(&mut upper, &mut jtr, nf, m, &jac, &cols, &r0);
     }
     let jtj = DMatrix::from_fn(nf, nf, |i, j| upper[i.min(j) * nf + i.max(j)]);
     (jtj, jtr, total)
+}
+
+/// Adds one block to `JᵀJ` and `Jᵀr`: the upper triangle only (row-major, `upper[i·nf + j]`
+/// for i ≤ j), mirrored by the caller. This is most of a linearisation once the Jacobian is
+/// exact, so blocks of one and two residuals (every stage's points, circles and stripe
+/// samples) have their own loops without the general case's per-pair iterator set-up. Each
+/// sum is formed in the general case's order (`p₀q₀ + p₁q₁`), so the results are the same to
+/// the bit.
+fn accumulate(
+    upper: &mut [f64],
+    jtr: &mut DVector<f64>,
+    nf: usize,
+    m: usize,
+    jac: &[f64],
+    cols: &[usize],
+    r: &[f64],
+) {
+    let at = |ia: usize, ic: usize| ia.min(ic) * nf + ia.max(ic);
+    match (m, r) {
+        (1, &[r0]) => {
+            for (a, (&pa, &ia)) in jac.iter().zip(cols).enumerate() {
+                jtr[ia] += pa * r0;
+                for (&pc, &ic) in jac[a..].iter().zip(&cols[a..]) {
+                    upper[at(ia, ic)] += pa * pc;
+                }
+            }
+        }
+        (2, &[r0, r1]) => {
+            let pairs = jac.as_chunks::<2>().0;
+            for (a, (&[p0, p1], &ia)) in pairs.iter().zip(cols).enumerate() {
+                jtr[ia] += p0 * r0 + p1 * r1;
+                for (&[q0, q1], &ic) in pairs[a..].iter().zip(&cols[a..]) {
+                    upper[at(ia, ic)] += p0 * q0 + p1 * q1;
+                }
+            }
+        }
+        _ => {
+            for (a, &ia) in cols.iter().enumerate() {
+                let ja = &jac[a * m..(a + 1) * m];
+                jtr[ia] += ja.iter().zip(r).map(|(p, q)| p * q).sum::<f64>();
+                for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
+                    let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
+                    upper[at(ia, ic)] += s;
+                }
+            }
+        }
+    }
 }
 
 /// How far a problem's exact Jacobian ([`Residuals::eval_jacobian`]) is from central
@@ -494,5 +532,37 @@ mod tests {
         }
         let r = solve(&Sum, &[0.0, 0.0], &[false, false], &Options::default());
         assert_eq!(r.err(), Some(Failure::Singular));
+    }
+
+    #[test]
+    fn one_and_two_residual_blocks_accumulate_as_the_general_case() {
+        // The short loops must give JᵀJ and Jᵀr equal to the bit to the general loop's, with
+        // the columns' slots out of order and repeated (as blocks sharing a slot give them).
+        let nf = 5;
+        let cols = [3usize, 0, 4, 3, 1];
+        let mut state = 99u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        for m in [1usize, 2] {
+            let jac: Vec<f64> = (0..m * cols.len()).map(|_| next()).collect();
+            let r: Vec<f64> = (0..m).map(|_| next()).collect();
+            let (mut upper, mut jtr) = (vec![0.0; nf * nf], DVector::zeros(nf));
+            accumulate(&mut upper, &mut jtr, nf, m, &jac, &cols, &r);
+            let (mut upper_g, mut jtr_g) = (vec![0.0; nf * nf], DVector::zeros(nf));
+            for (a, &ia) in cols.iter().enumerate() {
+                let ja = &jac[a * m..(a + 1) * m];
+                jtr_g[ia] += ja.iter().zip(&r).map(|(p, q)| p * q).sum::<f64>();
+                for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
+                    let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
+                    upper_g[ia.min(ic) * nf + ia.max(ic)] += s;
+                }
+            }
+            assert_eq!(upper, upper_g, "JᵀJ, {m} residuals");
+            assert_eq!(jtr, jtr_g, "Jᵀr, {m} residuals");
+        }
     }
 }
