@@ -144,15 +144,7 @@ fn ink(image: &Gray, polarity: Polarity) -> Vec<f64> {
 }
 
 fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
-    // Integral image for the local mean.
-    let mut integral = vec![0.0f64; (w + 1) * (h + 1)];
-    for v in 0..h {
-        let mut row = 0.0;
-        for u in 0..w {
-            row += ink[v * w + u];
-            integral[(v + 1) * (w + 1) + u + 1] = integral[v * (w + 1) + u + 1] + row;
-        }
-    }
+    let integral = integral_image(ink, w, h);
     let mut sample: Vec<f64> = ink.iter().step_by(7).copied().collect();
     let mut pct = |p: f64| {
         let k = ((sample.len().max(1) - 1) as f64 * p) as usize;
@@ -160,19 +152,7 @@ fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
     };
     let tau = params.threshold * (pct(0.99) - pct(0.01)).max(1e-9);
     let half = (w.min(h) / 16).max(8);
-    let mut fg = vec![false; w * h];
-    for v in 0..h {
-        let (v0, v1) = (v.saturating_sub(half), (v + half + 1).min(h));
-        for u in 0..w {
-            let (u0, u1) = (u.saturating_sub(half), (u + half + 1).min(w));
-            let s = integral[v1 * (w + 1) + u1]
-                - integral[v0 * (w + 1) + u1]
-                - integral[v1 * (w + 1) + u0]
-                + integral[v0 * (w + 1) + u0];
-            let mean = s / ((v1 - v0) * (u1 - u0)) as f64;
-            fg[v * w + u] = ink[v * w + u] - mean > tau;
-        }
-    }
+    let fg = foreground(ink, &integral, w, h, half, tau);
     // Connected components, 8-neighbour.
     let mut seen = vec![false; w * h];
     let mut out = Vec::new();
@@ -244,6 +224,69 @@ fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
         }
     }
     out
+}
+
+/// The integral image of `ink` (`w × h`), `(w + 1) × (h + 1)` with a zero first row and
+/// column: entry `(v, u)` is the sum over rows `< v` and columns `< u`.
+fn integral_image(ink: &[f64], w: usize, h: usize) -> Vec<f64> {
+    let mut integral = vec![0.0f64; (w + 1) * (h + 1)];
+    for v in 0..h {
+        let mut row = 0.0;
+        for u in 0..w {
+            row += ink[v * w + u];
+            integral[(v + 1) * (w + 1) + u + 1] = integral[v * (w + 1) + u + 1] + row;
+        }
+    }
+    integral
+}
+
+/// Pixels whose ink exceeds the local mean over a `(2·half + 1)²` window (clipped by the
+/// image's sides), from the integral image `(w + 1) × (h + 1)`, by more than `tau`.
+fn foreground(
+    ink: &[f64],
+    integral: &[f64],
+    w: usize,
+    h: usize,
+    half: usize,
+    tau: f64,
+) -> Vec<bool> {
+    let mut fg = vec![false; w * h];
+    let stride = w + 1;
+    for ((v, fg_row), ink_row) in fg.chunks_exact_mut(w).enumerate().zip(ink.chunks_exact(w)) {
+        let (v0, v1) = (v.saturating_sub(half), (v + half + 1).min(h));
+        let (top, bottom) = (
+            &integral[v0 * stride..(v0 + 1) * stride],
+            &integral[v1 * stride..(v1 + 1) * stride],
+        );
+        let rows = (v1 - v0) as f64;
+        let local = |u0: usize, u1: usize, ink: f64| {
+            let s = bottom[u1] - top[u1] - bottom[u0] + top[u0];
+            let mean = s / (rows * (u1 - u0) as f64);
+            ink - mean > tau
+        };
+        // Columns whose window the image's sides clip, then the interior, where the window
+        // is [u − half, u + half + 1) throughout: one pass over zipped slices, no index checks.
+        let start = half.min(w);
+        let inner = start..w.saturating_sub(half).max(start);
+        for u in (0..inner.start).chain(inner.end..w) {
+            fg_row[u] = local(u.saturating_sub(half), (u + half + 1).min(w), ink_row[u]);
+        }
+        if inner.is_empty() {
+            continue;
+        }
+        let area = rows * (2 * half + 1) as f64;
+        let interior = fg_row[inner.clone()]
+            .iter_mut()
+            .zip(&ink_row[inner.clone()])
+            .zip(&bottom[inner.start + half + 1..])
+            .zip(&top[inner.start + half + 1..])
+            .zip(&bottom[inner.start - half..])
+            .zip(&top[inner.start - half..]);
+        for (((((f, &i), &b1), &t1), &b0), &t0) in interior {
+            *f = i - (b1 - t1 - b0 + t0) / area > tau;
+        }
+    }
+    fg
 }
 
 /// Lattice coordinates (i, j) → blob index.
@@ -711,6 +754,53 @@ fn view_obs(pose: usize, circles: &[Circle], target: &Target) -> crate::extrinsi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn foreground_matches_the_window_mean_at_every_pixel() {
+        // The interior's zipped pass and the clipped sides against the window mean computed
+        // pixel by pixel, on images narrower and wider than the window, to the bit.
+        let mut state = 7u64;
+        for (w, h, half) in [
+            (9, 12, 8),
+            (17, 17, 8),
+            (18, 9, 8),
+            (40, 33, 8),
+            (61, 20, 3),
+        ] {
+            let ink: Vec<f64> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    ((state >> 33) % 256) as f64
+                })
+                .collect();
+            let integral = integral_image(&ink, w, h);
+            let tau = 20.0;
+            let fg = foreground(&ink, &integral, w, h, half, tau);
+            for v in 0..h {
+                for u in 0..w {
+                    let (v0, v1) = (v.saturating_sub(half), (v + half + 1).min(h));
+                    let (u0, u1) = (u.saturating_sub(half), (u + half + 1).min(w));
+                    let s = integral[v1 * (w + 1) + u1]
+                        - integral[v0 * (w + 1) + u1]
+                        - integral[v1 * (w + 1) + u0]
+                        + integral[v0 * (w + 1) + u0];
+                    let mean = s / ((v1 - v0) * (u1 - u0)) as f64;
+                    let mut direct = 0.0;
+                    for vv in v0..v1 {
+                        for uu in u0..u1 {
+                            direct += ink[vv * w + uu];
+                        }
+                    }
+                    assert_eq!(s, direct, "the integral image at ({u}, {v})");
+                    assert_eq!(
+                        fg[v * w + u],
+                        ink[v * w + u] - mean > tau,
+                        "{w} × {h}, half {half}, at ({u}, {v})"
+                    );
+                }
+            }
+        }
+    }
     use crate::session::Markers;
 
     fn target() -> Target {
