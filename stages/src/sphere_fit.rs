@@ -513,21 +513,21 @@ fn with_encoder_noise(
         .copied()
         .filter(|&k| ((points[k] - c0).norm() - r0).abs() < 3.0 * params.start_tolerance_mm)
         .collect();
-    // Each candidate's ∂p/∂q, computed once for every round of the trim.
+    // Each candidate's ∂p/∂q, computed once for every round of the trim (every point the
+    // rounds fit or test is a candidate or one of the plain fit's).
+    let jacobian = |k: usize| point_jacobian(&enc.axes[enc.frame_of[k]], &points[k].coords);
     let g_of: JacobianOf = pool
         .iter()
         .chain(&plain.kept)
-        .map(|&k| {
-            let f = enc.frame_of[k];
-            (k, point_jacobian(&enc.axes[f], &points[k].coords))
-        })
+        .map(|&k| (k, jacobian(k)))
         .collect();
+    let g = |k: usize| g_of.get(&k).copied().unwrap_or_else(|| jacobian(k));
     let mut s = nalgebra::Vector4::new(c0.x, c0.y, c0.z, r0);
     let mut u_of: std::collections::BTreeMap<usize, Vector6<f64>> = Default::default();
     let mut idx = plain.kept.clone();
     let mut solved = None;
     for _ in 0..4 {
-        let (frames, x, sigma_p) = solve_frames(points, &idx, s, &u_of, enc, &g_of)?;
+        let (frames, x, sigma_p) = solve_frames(points, &idx, s, &u_of, enc, &g)?;
         s = x.s;
         for (f, u) in frames.iter().zip(&x.u) {
             u_of.insert(f.frame, *u);
@@ -535,9 +535,9 @@ fn with_encoder_noise(
         let c = Vector3::new(s[0], s[1], s[2]);
         let residual = |k: usize| {
             let p = points[k].coords;
-            let moved = match (u_of.get(&enc.frame_of[k]), g_of.get(&k)) {
-                (Some(u), Some(g)) => p + g * u,
-                _ => p,
+            let moved = match u_of.get(&enc.frame_of[k]) {
+                Some(u) => p + g(k) * u,
+                None => p,
             };
             (moved - c).norm() - s[3]
         };
@@ -585,7 +585,7 @@ fn solve_frames(
     s: nalgebra::Vector4<f64>,
     u_of: &std::collections::BTreeMap<usize, Vector6<f64>>,
     enc: &Encoders<'_>,
-    g_of: &JacobianOf,
+    jacobian: &impl Fn(usize) -> nalgebra::Matrix3x6<f64>,
 ) -> Result<(Vec<Frame>, Encoded, f64)> {
     let mut by_frame: std::collections::BTreeMap<usize, Vec<usize>> = Default::default();
     for &k in idx {
@@ -593,7 +593,7 @@ fn solve_frames(
     }
     let frames: Vec<Frame> = by_frame
         .into_iter()
-        .map(|(f, idx)| Frame::new(f, points, &idx, &enc.axes[f], g_of))
+        .map(|(f, idx)| Frame::new(f, points, &idx, jacobian))
         .collect();
     let n: usize = frames.iter().map(|f| f.points.len()).sum();
     let used: usize = frames.iter().map(|f| f.points.len().min(6)).sum();
@@ -655,17 +655,9 @@ impl Frame {
         frame: usize,
         points: &[Point3<f64>],
         idx: &[usize],
-        axes: &[(Vector3<f64>, Vector3<f64>); 6],
-        g_of: &JacobianOf,
+        jacobian: &impl Fn(usize) -> nalgebra::Matrix3x6<f64>,
     ) -> Self {
-        let g = idx
-            .iter()
-            .map(|k| {
-                g_of.get(k)
-                    .copied()
-                    .unwrap_or_else(|| point_jacobian(axes, &points[*k].coords))
-            })
-            .collect();
+        let g = idx.iter().map(|&k| jacobian(k)).collect();
         let points: Vec<Vector3<f64>> = idx.iter().map(|&k| points[k].coords).collect();
         Self { frame, points, g }
     }
