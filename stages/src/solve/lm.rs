@@ -215,15 +215,26 @@ fn accumulate(
                 }
             }
         }
-        _ => {
-            for (a, &ia) in cols.iter().enumerate() {
-                let ja = &jac[a * m..(a + 1) * m];
-                jtr[ia] += ja.iter().zip(r).map(|(p, q)| p * q).sum::<f64>();
-                for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
-                    let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
-                    upper[at(ia, ic)] += s;
-                }
-            }
+        _ => accumulate_general(upper, jtr, nf, m, jac, cols, r),
+    }
+}
+
+/// [`accumulate`] for blocks of any length `m`: the loop its short cases reproduce.
+fn accumulate_general(
+    upper: &mut [f64],
+    jtr: &mut DVector<f64>,
+    nf: usize,
+    m: usize,
+    jac: &[f64],
+    cols: &[usize],
+    r: &[f64],
+) {
+    for (a, &ia) in cols.iter().enumerate() {
+        let ja = &jac[a * m..(a + 1) * m];
+        jtr[ia] += ja.iter().zip(r).map(|(p, q)| p * q).sum::<f64>();
+        for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
+            let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
+            upper[ia.min(ic) * nf + ia.max(ic)] += s;
         }
     }
 }
@@ -553,14 +564,7 @@ mod tests {
             let (mut upper, mut jtr) = (vec![0.0; nf * nf], DVector::zeros(nf));
             accumulate(&mut upper, &mut jtr, nf, m, &jac, &cols, &r);
             let (mut upper_g, mut jtr_g) = (vec![0.0; nf * nf], DVector::zeros(nf));
-            for (a, &ia) in cols.iter().enumerate() {
-                let ja = &jac[a * m..(a + 1) * m];
-                jtr_g[ia] += ja.iter().zip(&r).map(|(p, q)| p * q).sum::<f64>();
-                for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
-                    let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
-                    upper_g[ia.min(ic) * nf + ia.max(ic)] += s;
-                }
-            }
+            accumulate_general(&mut upper_g, &mut jtr_g, nf, m, &jac, &cols, &r);
             assert_eq!(upper, upper_g, "JᵀJ, {m} residuals");
             assert_eq!(jtr, jtr_g, "Jᵀr, {m} residuals");
         }
