@@ -502,6 +502,42 @@ fn stripe_residual_model<T: Real>(
     Some(((T::c(q.x) - qf[0]) * dir[0] + (T::c(q.y) - qf[1]) * dir[1]) / len)
 }
 
+impl Problem<'_> {
+    /// Variance components: each kind's noise from its own residuals at `x`, the sum of
+    /// squares shared out over the degrees of freedom (`n_free` parameters estimated). Returns
+    /// the largest relative change of the two.
+    fn variance_components(&mut self, x: &[f64], n_free: usize) -> f64 {
+        let before = (self.sigma_circle, self.sigma_stripe);
+        let (mut ssr_c, mut n_c, mut ssr_s, mut n_s) = (0.0, 0usize, 0.0, 0usize);
+        let mut buf = [0.0; 2];
+        for b in 0..self.blocks.len() {
+            let len = self.block_len(b);
+            self.eval(b, x, &mut buf[..len]);
+            match self.blocks[b].2 {
+                Kind::Stripe => {
+                    ssr_s += buf[0] * buf[0] * self.sigma_stripe.powi(2);
+                    n_s += 1;
+                }
+                Kind::Circle => {
+                    ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * self.sigma_circle.powi(2);
+                    n_c += 2;
+                }
+                Kind::Prior(_) => {}
+            }
+        }
+        let n_total = (n_c + n_s) as f64;
+        let dof = (n_total - n_free as f64).max(1.0);
+        let inflate = n_total / dof;
+        if n_c > 0 {
+            self.sigma_circle = (ssr_c / n_c as f64 * inflate).sqrt().max(1e-6);
+        }
+        if n_s > 0 {
+            self.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
+        }
+        ((self.sigma_circle / before.0 - 1.0).abs()).max((self.sigma_stripe / before.1 - 1.0).abs())
+    }
+}
+
 impl Residuals for Problem<'_> {
     fn n_params(&self) -> usize {
         self.layout.len()
@@ -870,6 +906,7 @@ pub fn refine(
         None
     };
     let mut x = x0;
+    let mut reweighted = 0.0;
     for round in 0..params.rounds.max(1) {
         if params.centroid_bias {
             let cam = camera_from(&x[..CAMERA_LEN]);
@@ -877,6 +914,12 @@ pub fn refine(
                 let pose = problem.pose(&x, v);
                 centroid_bias::correct_view(&cam, &pose, &obs.views[v], &mut problem.circles[v]);
             }
+        }
+        // The first round starts from weights the stage-wise estimates' own residuals give
+        // (after this bias correction), not from a guess: then the weights the rounds settle
+        // on are near from the start, and each round has less to move.
+        if round == 0 {
+            problem.variance_components(&x, fixed.iter().filter(|f| !**f).count());
         }
         // A round before the last only feeds the next round's bias prediction and weights: a
         // step of 1e-3 sd more or less changes neither, so it stops at a looser tolerance.
@@ -896,41 +939,19 @@ pub fn refine(
             )
         })?;
         x = s.x.clone();
-        // Variance components: each kind's noise from its own residuals.
-        let (mut ssr_c, mut n_c, mut ssr_s, mut n_s) = (0.0, 0usize, 0.0, 0usize);
-        let mut buf = [0.0; 2];
-        for b in 0..problem.blocks.len() {
-            let len = problem.block_len(b);
-            problem.eval(b, &x, &mut buf[..len]);
-            match problem.blocks[b].2 {
-                Kind::Stripe => {
-                    ssr_s += buf[0] * buf[0] * problem.sigma_stripe.powi(2);
-                    n_s += 1;
-                }
-                Kind::Circle => {
-                    ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * problem.sigma_circle.powi(2);
-                    n_c += 2;
-                }
-                Kind::Prior(_) => {}
-            }
-        }
-        let n_total = (n_c + n_s) as f64;
-        let dof = (n_total - s.n_free as f64).max(1.0);
-        let inflate = n_total / dof;
-        if n_c > 0 {
-            problem.sigma_circle = (ssr_c / n_c as f64 * inflate).sqrt().max(1e-6);
-        }
-        if n_s > 0 {
-            problem.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
-        }
+        reweighted = problem.variance_components(&x, s.n_free);
     }
-    // Information at the final weights.
+    // Information at the final weights. The rounds settle the weights: on a real session the
+    // last one changes them by about 1e-8, and a step under them would move the estimate by
+    // some 1e-5 of its sds, so the information is taken at the last round's solution, one
+    // linearisation. Where they still moved (exact data: the noise falls to its floor), one
+    // step is taken under them first.
     let s = lm::solve(
         &problem,
         &x,
         &fixed,
         &lm::Options {
-            max_iterations: 1,
+            max_iterations: usize::from(reweighted > 1e-3),
             ..Default::default()
         },
     )
