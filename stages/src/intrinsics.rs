@@ -240,7 +240,18 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
             index: index.clone(),
             block_params: block_params.clone(),
         };
-        let sol = lm::solve(&problem, &x0, &fixed, &lm::Options::default()).map_err(|e| {
+        // A round before the last only feeds the next bias prediction, which a step of 1e-3 sd
+        // more or less does not change: it stops at a looser tolerance (as `joint_refine`'s).
+        let last = round + 1 == rounds || views.iter().all(|v| v.radius_mm.is_empty());
+        let opts = lm::Options {
+            cost_tol: if last {
+                lm::Options::default().cost_tol
+            } else {
+                1e-6
+            },
+            ..lm::Options::default()
+        };
+        let sol = lm::solve(&problem, &x0, &fixed, &opts).map_err(|e| {
             degenerate(format!(
                 "the camera is not determined by these views ({e:?}); add views with more tilt"
             ))
