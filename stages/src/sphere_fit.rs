@@ -5,7 +5,7 @@
 //!    4 nearby points (a seed and three points drawn among those within a sphere's diameter
 //!    of it) give algebraic spheres (`|p|² + D·p + E = 0`, linear); the one that
 //!    explains most points within a tolerance — and, with a certificate, has about its
-//!    diameter — wins.
+//!    diameter — wins. Both searches count on an even sample of a few thousand points.
 //! 2. **Geometric least squares** of the radial residuals `|p − c| − r` over the inliers,
 //!    with points beyond 3 robust sigmas dropped, repeated.
 //! 3. **Geometry cut.** Where the sheet meets the sphere at a grazing angle, or the camera
@@ -183,6 +183,7 @@ fn count_beating(
 
 /// The points off the dominant plane (the table), when a plane holds a fifth of them or more.
 fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<Point3<f64>> {
+    let probe = consensus_sample(points);
     let mut best: Option<(usize, Vector3<f64>, f64)> = None;
     for _ in 0..200 {
         let (a, b, c) = (
@@ -197,14 +198,14 @@ fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<
         let n = n.normalize();
         let d = -n.dot(&a.coords);
         let beat = best.map(|b| b.0);
-        if let Some(count) = count_beating(points, beat, |p| {
+        if let Some(count) = count_beating(&probe, beat, |p| {
             (n.dot(&p.coords) + d).abs() < params.start_tolerance_mm
         }) {
             best = Some((count, n, d));
         }
     }
     match best {
-        Some((count, n, d)) if count * 5 >= points.len() => points
+        Some((count, n, d)) if count * 5 >= probe.len() => points
             .iter()
             .filter(|p| (n.dot(&p.coords) + d).abs() >= 3.0 * params.start_tolerance_mm)
             .copied()
@@ -311,11 +312,24 @@ fn fit_points(
     refine_from(points, certified_mm, params, (c0, r0))
 }
 
+/// Points a candidate of the random searches is scored on (see [`consensus_sample`]).
+const CONSENSUS_POINTS: usize = 4096;
+
+/// The points the random searches (the table's plane, the start sphere) score their candidates
+/// on: every k-th point of the cloud, at most [`CONSENSUS_POINTS`], so every frame has its
+/// share. A candidate only has to find the table, or a start inside the fit's basin, and a
+/// count over a few thousand points ranks candidates as the whole cloud's would, where counting
+/// all 20 000 points of a `paper` scan for each of 700 candidates was a third of the stage.
+fn consensus_sample(points: &[Point3<f64>]) -> Vec<Point3<f64>> {
+    let every = points.len().div_ceil(CONSENSUS_POINTS).max(1);
+    points.iter().step_by(every).copied().collect()
+}
+
 /// Draws per neighbour before a seed is given up as isolated.
 const NEIGHBOUR_TRIES: usize = 64;
 
 /// The random search for a start: the table removed, then the algebraic sphere of 4 nearby
-/// points that explains the most points.
+/// points that explains the most points (of the [`consensus_sample`]).
 fn search(
     points: &[Point3<f64>],
     certified_mm: Option<f64>,
@@ -332,6 +346,7 @@ fn search(
     }
     let reach = certified_mm.unwrap_or(50.0);
     let reach2 = reach * reach;
+    let probe = consensus_sample(points);
     let mut best: Option<(usize, Point3<f64>, f64)> = None;
     for _ in 0..params.samples {
         let seed = candidates[rng.below(candidates.len())];
@@ -361,7 +376,7 @@ fn search(
             continue;
         }
         let beat = best.map(|b| b.0);
-        if let Some(count) = count_beating(points, beat, |p| {
+        if let Some(count) = count_beating(&probe, beat, |p| {
             ((p - c).norm() - r).abs() < params.start_tolerance_mm
         }) {
             best = Some((count, c, r));
