@@ -327,6 +327,16 @@ struct Problem<'a> {
     /// Per view: A_v and its derivative by the parameters it depends on, at the point of the
     /// last linearisation ([`PoseJacobian`]).
     pose_jac: Vec<RefCell<Option<PoseJacobian>>>,
+    /// Per view: its [`StripeLine`] on dual numbers at the last linearisation, by the values
+    /// of the pose's parameters and the plane's.
+    stripe_line: Vec<RefCell<Option<StripeLineAt>>>,
+}
+
+/// A view's [`StripeLine`] on dual numbers, and the parameter values it was computed at.
+#[derive(Debug, Clone)]
+struct StripeLineAt {
+    key: [f64; 3 * POSE_LEN + 3],
+    line: Option<StripeLine<D>>,
 }
 
 /// Seeds of the dual numbers of a block's exact Jacobian: the camera, a perturbation
@@ -418,6 +428,32 @@ impl Problem<'_> {
         f(cell.insert(PoseJacobian { key, pose, d_delta }))
     }
 
+    /// View `v`'s [`StripeLine`] on dual numbers at `x`: `f`'s, computed once for all of the
+    /// view's stripe points while the pose's and the plane's parameters stay as they are.
+    fn with_stripe_line(
+        &self,
+        x: &[f64],
+        v: usize,
+        f: impl FnOnce() -> Option<StripeLine<D>>,
+    ) -> Option<StripeLine<D>> {
+        let mut key = [0.0; 3 * POSE_LEN + 3];
+        for (k, &j) in key.iter_mut().zip(&self.pose_deps[v]) {
+            *k = x[j];
+        }
+        let o = self.layout.plane();
+        key[3 * POSE_LEN..].copy_from_slice(&x[o..o + 3]);
+        let mut cell = self.stripe_line[v].borrow_mut();
+        if let Some(c) = cell.as_ref().filter(|c| {
+            c.key
+                .iter()
+                .zip(&key)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        }) {
+            return c.line;
+        }
+        cell.insert(StripeLineAt { key, line: f() }).line
+    }
+
     /// Weak priors at the written table on the θ0 corrections that are estimated (not
     /// `fixed`).
     fn push_priors(&mut self, fixed: &[bool]) {
@@ -484,16 +520,63 @@ fn stripe_residual_model<T: Real>(
     q: Vector2<f64>,
     ray: [T; 3],
 ) -> Option<T> {
-    // Board plane m·p = m·t: the ray p = s·ray.
-    let s = v3::dot(m, t) / v3::dot(m, ray);
-    let p = v3::scale(ray, s);
-    let l = v3::cross(normal, m);
-    if v3::norm(l).value() < 1e-9 {
-        return None;
+    stripe_residual_on(cam, &StripeLine::new(m, t, normal, d_mm)?, q, ray)
+}
+
+/// What every stripe point of a view shares in [`stripe_residual_model`]: the board plane
+/// `m·p = m·t`, the laser plane, and the board's direction `g` across their line of
+/// intersection. The Jacobian computes it once per view and linearisation on dual numbers, a
+/// third of a stripe point's arithmetic.
+#[derive(Debug, Clone, Copy)]
+struct StripeLine<T> {
+    m: [T; 3],
+    m_dot_t: T,
+    normal: [T; 3],
+    d_mm: T,
+    g: [T; 3],
+    normal_dot_g: T,
+}
+
+impl<T: Real> StripeLine<T> {
+    /// `None` when the laser plane is parallel to the board (no line).
+    fn new(m: [T; 3], t: [T; 3], normal: [T; 3], d_mm: T) -> Option<Self> {
+        let m_dot_t = v3::dot(m, t);
+        let l = v3::cross(normal, m);
+        if v3::norm(l).value() < 1e-9 {
+            return None;
+        }
+        let g = v3::normalize(v3::cross(m, l));
+        Some(Self {
+            m,
+            m_dot_t,
+            normal,
+            d_mm,
+            g,
+            normal_dot_g: v3::dot(normal, g),
+        })
     }
+}
+
+/// [`stripe_residual_model`] on a view's [`StripeLine`].
+fn stripe_residual_on<T: Real>(
+    cam: &[T; CAMERA_LEN],
+    line: &StripeLine<T>,
+    q: Vector2<f64>,
+    ray: [T; 3],
+) -> Option<T> {
+    let StripeLine {
+        m,
+        m_dot_t,
+        normal,
+        d_mm,
+        g,
+        normal_dot_g,
+    } = *line;
+    // Board plane m·p = m·t: the ray p = s·ray.
+    let s = m_dot_t / v3::dot(m, ray);
+    let p = v3::scale(ray, s);
     // The foot of p on the laser–board line, along the board's direction g across the line.
-    let g = v3::normalize(v3::cross(m, l));
-    let k = -(v3::dot(normal, p) + d_mm) / v3::dot(normal, g);
+    let k = -(v3::dot(normal, p) + d_mm) / normal_dot_g;
     let f = v3::add(p, v3::scale(g, k));
     let qf = camera::project(cam, f)?;
     let qg = camera::project(cam, v3::add(f, v3::scale(g, T::c(1e-3))))?;
@@ -662,14 +745,17 @@ impl Residuals for Problem<'_> {
                         }),
                     });
                     let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
-                    let o = self.layout.plane();
-                    let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
-                    let normal = self.np.normal_model(ab[0], ab[1]);
-                    let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
-                    let pose = pose();
-                    let m = moved(&(pose.rotation * Vector3::z()), false);
-                    let t = moved(&pose.translation.vector, true);
-                    stripe_residual_model(&cam_d, m, t, normal, d_mm, q, ray)
+                    let line = self.with_stripe_line(x, v, || {
+                        let o = self.layout.plane();
+                        let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
+                        let normal = self.np.normal_model(ab[0], ab[1]);
+                        let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
+                        let pose = pose();
+                        let m = moved(&(pose.rotation * Vector3::z()), false);
+                        let t = moved(&pose.translation.vector, true);
+                        StripeLine::new(m, t, normal, d_mm)
+                    })?;
+                    stripe_residual_on(&cam_d, &line, q, ray)
                 });
                 (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
             }
@@ -826,6 +912,7 @@ fn build<'a>(
             .map(|s| s.iter().map(|_| Memo2::default()).collect())
             .collect(),
         pose_jac: (0..n_views).map(|_| RefCell::new(None)).collect(),
+        stripe_line: (0..n_views).map(|_| RefCell::new(None)).collect(),
     };
     Ok((problem, x0, fixed))
 }
