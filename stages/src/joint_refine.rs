@@ -11,9 +11,9 @@
 //! - a stripe point: its image distance to the image of the line where the laser plane cuts
 //!   that view's board plane (1, px, measured across the line).
 //!
-//! The two noise levels are estimated from the residuals (variance components), the centroid
-//! bias re-predicted, and the problem solved again until both settle; the covariance is
-//! `(JᵀWJ)⁻¹` at the final weights.
+//! The two noise levels are estimated from the residuals (variance components; first from
+//! the stage-wise start's), the centroid bias re-predicted, and the problem solved again until
+//! both settle; the covariance is `(JᵀWJ)⁻¹` at the final weights.
 //!
 //! The Jacobian is exact: each block's residual is evaluated once on dual numbers
 //! ([`crate::solve::dual`]) seeded by the camera, a perturbation of the view's pose and the

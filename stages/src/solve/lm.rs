@@ -42,8 +42,8 @@ pub struct Options {
     /// residuals (cost ≈ n), 1e-10 is a step of about 1e-5·√n standard deviations: far below
     /// anything reported, and above the round-off of summing the cost (≈ 1e-13 relative), where
     /// further steps only wander (measured on a `paper` session: `joint_refine`'s three rounds
-    /// took 27 iterations at 1e-14 and take 15 now, the same calibration to 3e-5 of its
-    /// standard deviations).
+    /// took 27 iterations at 1e-14 and 15 at 1e-10, the same calibration to 3e-5 of its
+    /// standard deviations; 8 since their weights start from the start's residuals).
     pub cost_tol: f64,
     /// Stop when every step is below this fraction of its parameter's magnitude (or of 1).
     pub step_tol: f64,
