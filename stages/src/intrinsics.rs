@@ -215,7 +215,12 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
             block_params.push(bp);
         }
     }
-    let rounds = if params.centroid_bias { 4 } else { 1 };
+    // Without circle radii there is no bias to predict: one round.
+    let rounds = if params.centroid_bias && views.iter().any(|v| !v.radius_mm.is_empty()) {
+        4
+    } else {
+        1
+    };
     let mut solution = None;
     for round in 0..rounds {
         if round > 0 {
@@ -240,17 +245,7 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
             index: index.clone(),
             block_params: block_params.clone(),
         };
-        // A round before the last only feeds the next bias prediction, which a step of 1e-3 sd
-        // more or less does not change: it stops at a looser tolerance (as `joint_refine`'s).
-        let last = round + 1 == rounds || views.iter().all(|v| v.radius_mm.is_empty());
-        let opts = lm::Options {
-            cost_tol: if last {
-                lm::Options::default().cost_tol
-            } else {
-                1e-6
-            },
-            ..lm::Options::default()
-        };
+        let opts = lm::Options::for_round(round + 1 == rounds);
         let sol = lm::solve(&problem, &x0, &fixed, &opts).map_err(|e| {
             degenerate(format!(
                 "the camera is not determined by these views ({e:?}); add views with more tilt"
@@ -264,9 +259,6 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
             })
             .collect();
         solution = Some((sol, problem.n_params()));
-        if views.iter().all(|v| v.radius_mm.is_empty()) {
-            break;
-        }
     }
     let (sol, n) = solution.ok_or_else(|| degenerate("no solve ran"))?;
     let cov = sol

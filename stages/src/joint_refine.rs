@@ -360,12 +360,51 @@ struct PoseJacobian {
 }
 
 impl Problem<'_> {
-    fn pose(&self, x: &[f64], v: usize) -> Iso3 {
+    /// Variance components: each kind's noise from its own residuals at `x`, the sum of
+    /// squares shared out over the degrees of freedom (`n_free` parameters estimated). Returns
+    /// the largest relative change of the two.
+    fn variance_components(&mut self, x: &[f64], n_free: usize) -> f64 {
+        let before = (self.sigma_circle, self.sigma_stripe);
+        let (mut ssr_c, mut n_c, mut ssr_s, mut n_s) = (0.0, 0usize, 0.0, 0usize);
+        let mut buf = [0.0; 2];
+        for b in 0..self.blocks.len() {
+            let len = self.block_len(b);
+            self.eval(b, x, &mut buf[..len]);
+            match self.blocks[b].2 {
+                Kind::Stripe => {
+                    ssr_s += buf[0] * buf[0] * self.sigma_stripe.powi(2);
+                    n_s += 1;
+                }
+                Kind::Circle => {
+                    ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * self.sigma_circle.powi(2);
+                    n_c += 2;
+                }
+                Kind::Prior(_) => {}
+            }
+        }
+        let n_total = (n_c + n_s) as f64;
+        let dof = (n_total - n_free as f64).max(1.0);
+        let inflate = n_total / dof;
+        if n_c > 0 {
+            self.sigma_circle = (ssr_c / n_c as f64 * inflate).sqrt().max(1e-6);
+        }
+        if n_s > 0 {
+            self.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
+        }
+        ((self.sigma_circle / before.0 - 1.0).abs()).max((self.sigma_stripe / before.1 - 1.0).abs())
+    }
+
+    /// The values at `x` of the parameters view `v`'s pose depends on (zeros after them).
+    fn pose_key(&self, x: &[f64], v: usize) -> [f64; 3 * POSE_LEN] {
         let mut key = [0.0; 3 * POSE_LEN];
         for (k, &j) in key.iter_mut().zip(&self.pose_deps[v]) {
             *k = x[j];
         }
-        self.pose_memo[v].get(key, |_| self.compose_pose(x, v))
+        key
+    }
+
+    fn pose(&self, x: &[f64], v: usize) -> Iso3 {
+        self.pose_memo[v].get(self.pose_key(x, v), |_| self.compose_pose(x, v))
     }
 
     fn compose_pose(&self, x: &[f64], v: usize) -> Iso3 {
@@ -391,17 +430,9 @@ impl Problem<'_> {
     /// The view's [`PoseJacobian`] at `x`, computed once per linearisation.
     fn with_pose_jacobian<R>(&self, x: &[f64], v: usize, f: impl FnOnce(&PoseJacobian) -> R) -> R {
         let deps = &self.pose_deps[v];
-        let mut key = [0.0; 3 * POSE_LEN];
-        for (k, &j) in key.iter_mut().zip(deps) {
-            *k = x[j];
-        }
+        let key = self.pose_key(x, v);
         let mut cell = self.pose_jac[v].borrow_mut();
-        if let Some(c) = cell.as_ref().filter(|c| {
-            c.key
-                .iter()
-                .zip(&key)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-        }) {
+        if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, &key)) {
             return f(c);
         }
         let pose = self.pose(x, v);
@@ -437,18 +468,11 @@ impl Problem<'_> {
         f: impl FnOnce() -> Option<StripeLine<D>>,
     ) -> Option<StripeLine<D>> {
         let mut key = [0.0; 3 * POSE_LEN + 3];
-        for (k, &j) in key.iter_mut().zip(&self.pose_deps[v]) {
-            *k = x[j];
-        }
+        key[..3 * POSE_LEN].copy_from_slice(&self.pose_key(x, v));
         let o = self.layout.plane();
         key[3 * POSE_LEN..].copy_from_slice(&x[o..o + 3]);
         let mut cell = self.stripe_line[v].borrow_mut();
-        if let Some(c) = cell.as_ref().filter(|c| {
-            c.key
-                .iter()
-                .zip(&key)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
-        }) {
+        if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, &key)) {
             return c.line;
         }
         cell.insert(StripeLineAt { key, line: f() }).line
@@ -583,42 +607,6 @@ fn stripe_residual_on<T: Real>(
     let dir = [qg[0] - qf[0], qg[1] - qf[1]];
     let len = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
     Some(((T::c(q.x) - qf[0]) * dir[0] + (T::c(q.y) - qf[1]) * dir[1]) / len)
-}
-
-impl Problem<'_> {
-    /// Variance components: each kind's noise from its own residuals at `x`, the sum of
-    /// squares shared out over the degrees of freedom (`n_free` parameters estimated). Returns
-    /// the largest relative change of the two.
-    fn variance_components(&mut self, x: &[f64], n_free: usize) -> f64 {
-        let before = (self.sigma_circle, self.sigma_stripe);
-        let (mut ssr_c, mut n_c, mut ssr_s, mut n_s) = (0.0, 0usize, 0.0, 0usize);
-        let mut buf = [0.0; 2];
-        for b in 0..self.blocks.len() {
-            let len = self.block_len(b);
-            self.eval(b, x, &mut buf[..len]);
-            match self.blocks[b].2 {
-                Kind::Stripe => {
-                    ssr_s += buf[0] * buf[0] * self.sigma_stripe.powi(2);
-                    n_s += 1;
-                }
-                Kind::Circle => {
-                    ssr_c += (buf[0] * buf[0] + buf[1] * buf[1]) * self.sigma_circle.powi(2);
-                    n_c += 2;
-                }
-                Kind::Prior(_) => {}
-            }
-        }
-        let n_total = (n_c + n_s) as f64;
-        let dof = (n_total - n_free as f64).max(1.0);
-        let inflate = n_total / dof;
-        if n_c > 0 {
-            self.sigma_circle = (ssr_c / n_c as f64 * inflate).sqrt().max(1e-6);
-        }
-        if n_s > 0 {
-            self.sigma_stripe = (ssr_s / n_s as f64 * inflate).sqrt().max(1e-6);
-        }
-        ((self.sigma_circle / before.0 - 1.0).abs()).max((self.sigma_stripe / before.1 - 1.0).abs())
-    }
 }
 
 impl Residuals for Problem<'_> {
@@ -791,6 +779,11 @@ impl Residuals for Problem<'_> {
         });
         true
     }
+}
+
+/// Whether two parameter keys are the same values, bit for bit (a memo's test).
+fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
 }
 
 fn degenerate(stage: &'static str, reason: impl Into<String>) -> Error {
@@ -1008,17 +1001,8 @@ pub fn refine(
         if round == 0 {
             problem.variance_components(&x, fixed.iter().filter(|f| !**f).count());
         }
-        // A round before the last only feeds the next round's bias prediction and weights: a
-        // step of 1e-3 sd more or less changes neither, so it stops at a looser tolerance.
-        let last = round + 1 >= params.rounds.max(1);
-        let opts = lm::Options {
-            cost_tol: if last {
-                lm::Options::default().cost_tol
-            } else {
-                1e-6
-            },
-            ..lm::Options::default()
-        };
+        // A round before the last only feeds the next round's bias prediction and weights.
+        let opts = lm::Options::for_round(round + 1 >= params.rounds.max(1));
         let s = lm::solve(&problem, &x, &fixed, &opts).map_err(|e| {
             degenerate(
                 stage,

@@ -59,6 +59,19 @@ impl Default for Options {
     }
 }
 
+impl Options {
+    /// For one round of a loop of solves (re-weighting, re-predicting a bias): a round before
+    /// the last only feeds the next round, which a step of 1e-3 sd more or less does not
+    /// change, so it stops at a cost tolerance of 1e-6; the last at the default.
+    pub fn for_round(last: bool) -> Self {
+        let default = Self::default();
+        Self {
+            cost_tol: if last { default.cost_tol } else { 1e-6 },
+            ..default
+        }
+    }
+}
+
 /// The result of a solve.
 #[derive(Debug, Clone)]
 pub struct Solution {
