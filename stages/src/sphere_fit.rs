@@ -182,8 +182,13 @@ fn count_beating(
 }
 
 /// The points off the dominant plane (the table), when a plane holds a fifth of them or more.
-fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<Point3<f64>> {
-    let probe = consensus_sample(points);
+/// `probe` is the [`consensus_sample`] of `points`, which the candidates are scored on.
+fn without_table(
+    points: &[Point3<f64>],
+    probe: &[Point3<f64>],
+    params: &Params,
+    rng: &mut Rng,
+) -> Vec<Point3<f64>> {
     let mut best: Option<(usize, Vector3<f64>, f64)> = None;
     for _ in 0..200 {
         let (a, b, c) = (
@@ -198,7 +203,7 @@ fn without_table(points: &[Point3<f64>], params: &Params, rng: &mut Rng) -> Vec<
         let n = n.normalize();
         let d = -n.dot(&a.coords);
         let beat = best.map(|b| b.0);
-        if let Some(count) = count_beating(&probe, beat, |p| {
+        if let Some(count) = count_beating(probe, beat, |p| {
             (n.dot(&p.coords) + d).abs() < params.start_tolerance_mm
         }) {
             best = Some((count, n, d));
@@ -336,7 +341,8 @@ fn search(
     params: &Params,
 ) -> Result<(Point3<f64>, f64)> {
     let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
-    let candidates = without_table(points, params, &mut rng);
+    let probe = consensus_sample(points);
+    let candidates = without_table(points, &probe, params, &mut rng);
     if candidates.len() < 4 {
         return Err(degenerate(format!(
             "{} of {} scan points are off the table plane; a sphere needs 4 or more",
@@ -346,7 +352,6 @@ fn search(
     }
     let reach = certified_mm.unwrap_or(50.0);
     let reach2 = reach * reach;
-    let probe = consensus_sample(points);
     let mut best: Option<(usize, Point3<f64>, f64)> = None;
     for _ in 0..params.samples {
         let seed = candidates[rng.below(candidates.len())];
