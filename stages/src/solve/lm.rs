@@ -8,7 +8,7 @@
 //! (divided by their noise standard deviation) by the problem, so that `JᵀJ` is the Fisher
 //! information and its inverse the covariance at unit variance.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView};
 
 /// A least-squares problem: `min Σ_b |r_b(x)|²`.
 pub trait Residuals {
@@ -148,8 +148,12 @@ fn linearise(
     slot: &[usize],
     nf: usize,
 ) -> (DMatrix<f64>, DVector<f64>, f64) {
-    let mut upper = vec![0.0; nf * nf];
-    let mut jtr = DVector::zeros(nf);
+    let mut sums = Sums {
+        nf,
+        upper: vec![0.0; nf * nf],
+        jtr: DVector::zeros(nf),
+    };
+    let mut batch = Batch::default();
     let mut total = 0.0;
     let mut xw = x.to_vec();
     let mut r0 = Vec::new();
@@ -188,68 +192,91 @@ fn linearise(
             }
         }
         total += r0.iter().map(|r| r * r).sum::<f64>();
-        accumulate(&mut upper, &mut jtr, nf, m, &jac, &cols, &r0);
+        batch.push(&mut sums, m, &jac, &cols, &r0);
     }
+    batch.flush(&mut sums);
+    let upper = &sums.upper;
     let jtj = DMatrix::from_fn(nf, nf, |i, j| upper[i.min(j) * nf + i.max(j)]);
-    (jtj, jtr, total)
+    (jtj, sums.jtr, total)
 }
 
-/// Adds one block to `JᵀJ` and `Jᵀr`: the upper triangle only (row-major, `upper[i·nf + j]`
-/// for i ≤ j), mirrored by the caller. This is most of a linearisation once the Jacobian is
-/// exact, so blocks of one and two residuals (every stage's points, circles and stripe
-/// samples) have their own loops without the general case's per-pair iterator set-up. Each
-/// sum is formed in the general case's order (`p₀q₀ + p₁q₁`), so the results are the same to
-/// the bit.
-fn accumulate(
-    upper: &mut [f64],
-    jtr: &mut DVector<f64>,
-    nf: usize,
-    m: usize,
-    jac: &[f64],
-    cols: &[usize],
-    r: &[f64],
-) {
-    let at = |ia: usize, ic: usize| ia.min(ic) * nf + ia.max(ic);
-    match (m, r) {
-        (1, &[r0]) => {
-            for (a, (&pa, &ia)) in jac.iter().zip(cols).enumerate() {
-                jtr[ia] += pa * r0;
-                for (&pc, &ic) in jac[a..].iter().zip(&cols[a..]) {
-                    upper[at(ia, ic)] += pa * pc;
+/// The most residuals stacked into one [`Batch`] product: 256 rows of a 30-parameter Jacobian
+/// are 60 kB, which stays in the L2 cache with the product's packed copies.
+const BATCH_ROWS: usize = 256;
+
+/// Consecutive blocks that read the same free parameters (every circle of a view, every stripe
+/// sample of a session), stacked, and added to `JᵀJ` and `Jᵀr` as one matrix product. Adding
+/// them one block at a time costs `k²/2` scalar multiply–adds per residual for `k` parameters,
+/// in an order no compiler vectorises; the product (nalgebra's `gemm`, which hands products
+/// larger than 5 × 5 to matrixmultiply's packed kernels) does the same arithmetic several times
+/// faster. Sums are formed in another order than block by block: the results agree to rounding
+/// (~1e-16 relative).
+#[derive(Default)]
+struct Batch {
+    /// The blocks' free slots, in their Jacobians' column order.
+    cols: Vec<usize>,
+    /// The stacked Jacobian, row-major (one row of `cols.len()` values per residual); read as
+    /// column-major it is `Jᵀ`.
+    rows: Vec<f64>,
+    res: Vec<f64>,
+    /// `JᵀJ` of the stack, `k × k`.
+    prod: DMatrix<f64>,
+}
+
+impl Batch {
+    /// Adds one block: `m` residuals `r`, its Jacobian `jac` column after column (`m` values
+    /// each) over the free slots `cols`.
+    fn push(&mut self, sums: &mut Sums, m: usize, jac: &[f64], cols: &[usize], r: &[f64]) {
+        if cols != self.cols.as_slice() || self.res.len() + m > BATCH_ROWS {
+            self.flush(sums);
+            self.cols.clear();
+            self.cols.extend_from_slice(cols);
+        }
+        if m == 1 {
+            self.rows.extend_from_slice(jac);
+        } else {
+            let k = cols.len();
+            let at = self.rows.len();
+            self.rows.resize(at + m * k, 0.0);
+            for (a, column) in jac.chunks_exact(m).enumerate() {
+                for (i, &value) in column.iter().enumerate() {
+                    self.rows[at + i * k + a] = value;
                 }
             }
         }
-        (2, &[r0, r1]) => {
-            let pairs = jac.as_chunks::<2>().0;
-            for (a, (&[p0, p1], &ia)) in pairs.iter().zip(cols).enumerate() {
-                jtr[ia] += p0 * r0 + p1 * r1;
-                for (&[q0, q1], &ic) in pairs[a..].iter().zip(&cols[a..]) {
-                    upper[at(ia, ic)] += p0 * q0 + p1 * q1;
+        self.res.extend_from_slice(r);
+    }
+
+    /// Adds the stack to `sums` and empties it. Only the upper triangle of `JᵀJ` is kept
+    /// (`upper[i·nf + j]` for i ≤ j); a slot repeated within `cols` meets itself there once.
+    fn flush(&mut self, sums: &mut Sums) {
+        let (k, n) = (self.cols.len(), self.res.len());
+        if k > 0 && n > 0 {
+            let jt = DMatrixView::from_slice(&self.rows, k, n);
+            let j = DMatrixView::from_slice_with_strides(&self.rows, n, k, k, 1);
+            if self.prod.shape() != (k, k) {
+                self.prod = DMatrix::zeros(k, k);
+            }
+            self.prod.gemm(1.0, &jt, &j, 0.0);
+            let g = jt * DVectorView::from_slice(&self.res, n);
+            let nf = sums.nf;
+            for (a, &ia) in self.cols.iter().enumerate() {
+                sums.jtr[ia] += g[a];
+                for (c, &ic) in self.cols.iter().enumerate().skip(a) {
+                    sums.upper[ia.min(ic) * nf + ia.max(ic)] += self.prod[(a, c)];
                 }
             }
         }
-        _ => accumulate_general(upper, jtr, nf, m, jac, cols, r),
+        self.rows.clear();
+        self.res.clear();
     }
 }
 
-/// [`accumulate`] for blocks of any length `m`: the loop its short cases reproduce.
-fn accumulate_general(
-    upper: &mut [f64],
-    jtr: &mut DVector<f64>,
+/// `JᵀJ` (its upper triangle, row-major) and `Jᵀr` over `nf` free parameters.
+struct Sums {
     nf: usize,
-    m: usize,
-    jac: &[f64],
-    cols: &[usize],
-    r: &[f64],
-) {
-    for (a, &ia) in cols.iter().enumerate() {
-        let ja = &jac[a * m..(a + 1) * m];
-        jtr[ia] += ja.iter().zip(r).map(|(p, q)| p * q).sum::<f64>();
-        for (jc, &ic) in jac[a * m..].chunks_exact(m).zip(&cols[a..]) {
-            let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
-            upper[ia.min(ic) * nf + ia.max(ic)] += s;
-        }
-    }
+    upper: Vec<f64>,
+    jtr: DVector<f64>,
 }
 
 /// How far a problem's exact Jacobian ([`Residuals::eval_jacobian`]) is from central
@@ -559,11 +586,18 @@ mod tests {
     }
 
     #[test]
-    fn one_and_two_residual_blocks_accumulate_as_the_general_case() {
-        // The short loops must give JᵀJ and Jᵀr equal to the bit to the general loop's, with
-        // the columns' slots out of order and repeated (as blocks sharing a slot give them).
-        let nf = 5;
-        let cols = [3usize, 0, 4, 3, 1];
+    fn batched_sums_agree_with_block_by_block_sums() {
+        // Blocks of 1, 2 and 3 residuals over column sets that change, repeat a slot, come out
+        // of order, are narrower and wider than nalgebra's matrixmultiply threshold (5), and
+        // overflow a batch (BATCH_ROWS): JᵀJ and Jᵀr must equal the sums formed block by
+        // block, to rounding (1e-12 relative: a few hundred products of O(1) values).
+        let nf = 9;
+        let col_sets: [&[usize]; 4] = [
+            &[3, 0, 4, 3, 1],
+            &[0, 1, 2, 3, 4, 5, 6, 7, 8],
+            &[8, 2],
+            &[5, 6, 7, 0, 1, 2, 3],
+        ];
         let mut state = 99u64;
         let mut next = || {
             state = state
@@ -571,15 +605,40 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         };
-        for m in [1usize, 2] {
-            let jac: Vec<f64> = (0..m * cols.len()).map(|_| next()).collect();
-            let r: Vec<f64> = (0..m).map(|_| next()).collect();
-            let (mut upper, mut jtr) = (vec![0.0; nf * nf], DVector::zeros(nf));
-            accumulate(&mut upper, &mut jtr, nf, m, &jac, &cols, &r);
-            let (mut upper_g, mut jtr_g) = (vec![0.0; nf * nf], DVector::zeros(nf));
-            accumulate_general(&mut upper_g, &mut jtr_g, nf, m, &jac, &cols, &r);
-            assert_eq!(upper, upper_g, "JᵀJ, {m} residuals");
-            assert_eq!(jtr, jtr_g, "Jᵀr, {m} residuals");
+        let mut sums = Sums {
+            nf,
+            upper: vec![0.0; nf * nf],
+            jtr: DVector::zeros(nf),
+        };
+        let mut batch = Batch::default();
+        let (mut upper, mut jtr) = (vec![0.0; nf * nf], vec![0.0; nf]);
+        let runs = [(0, 40), (1, 300), (2, 3), (3, 200), (1, 1), (0, 7)];
+        for (b, &(set, count)) in runs.iter().enumerate() {
+            let cols = col_sets[set];
+            for _ in 0..count {
+                let m = 1 + b % 3;
+                let jac: Vec<f64> = (0..m * cols.len()).map(|_| next()).collect();
+                let r: Vec<f64> = (0..m).map(|_| next()).collect();
+                batch.push(&mut sums, m, &jac, cols, &r);
+                for (a, &ia) in cols.iter().enumerate() {
+                    let ja = &jac[a * m..(a + 1) * m];
+                    jtr[ia] += ja.iter().zip(&r).map(|(p, q)| p * q).sum::<f64>();
+                    for (c, &ic) in cols.iter().enumerate().skip(a) {
+                        let jc = &jac[c * m..(c + 1) * m];
+                        let s: f64 = ja.iter().zip(jc).map(|(p, q)| p * q).sum();
+                        upper[ia.min(ic) * nf + ia.max(ic)] += s;
+                    }
+                }
+            }
         }
+        batch.flush(&mut sums);
+        let scale = upper.iter().chain(&jtr).fold(0.0f64, |m, v| m.max(v.abs()));
+        for (i, (a, b)) in sums.upper.iter().zip(&upper).enumerate() {
+            assert!((a - b).abs() <= 1e-12 * scale, "JᵀJ entry {i}: {a} vs {b}");
+        }
+        for (i, (a, b)) in sums.jtr.iter().zip(&jtr).enumerate() {
+            assert!((a - b).abs() <= 1e-12 * scale, "Jᵀr entry {i}: {a} vs {b}");
+        }
+        assert!(sums.upper.iter().any(|v| *v != 0.0));
     }
 }
