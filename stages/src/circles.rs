@@ -153,45 +153,19 @@ fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
     let tau = params.threshold * (pct(0.99) - pct(0.01)).max(1e-9);
     let half = (w.min(h) / 16).max(8);
     let fg = foreground(ink, &integral, w, h, half, tau);
-    // Connected components, 8-neighbour.
-    let mut seen = vec![false; w * h];
-    let mut out = Vec::new();
-    let mut stack = Vec::new();
     let max_area = w * h / 20;
-    for start in 0..w * h {
-        if !fg[start] || seen[start] {
-            continue;
-        }
-        seen[start] = true;
-        stack.push(start);
-        let (mut n, mut su, mut sv, mut suu, mut suv, mut svv) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut border = false;
-        while let Some(p) = stack.pop() {
-            let (u, v) = (p % w, p / w);
-            n += 1;
-            let (fu, fv) = (u as f64, v as f64);
-            su += fu;
-            sv += fv;
-            suu += fu * fu;
-            suv += fu * fv;
-            svv += fv * fv;
-            if u == 0 || v == 0 || u + 1 == w || v + 1 == h {
-                border = true;
-            }
-            for dv in -1i64..=1 {
-                for du in -1i64..=1 {
-                    let (nu, nv) = (u as i64 + du, v as i64 + dv);
-                    if nu < 0 || nv < 0 || nu >= w as i64 || nv >= h as i64 {
-                        continue;
-                    }
-                    let q = nv as usize * w + nu as usize;
-                    if fg[q] && !seen[q] {
-                        seen[q] = true;
-                        stack.push(q);
-                    }
-                }
-            }
-        }
+    let mut out = Vec::new();
+    for comp in components(&fg, w, h) {
+        let Component {
+            n,
+            su,
+            sv,
+            suu,
+            suv,
+            svv,
+            border,
+        } = comp;
+        let (su, sv, suu, suv, svv) = (su as f64, sv as f64, suu as f64, suv as f64, svv as f64);
         if n < params.min_area_px || n > max_area {
             continue;
         }
@@ -222,6 +196,93 @@ fn blobs(ink: &[f64], w: usize, h: usize, params: &Params) -> Vec<Blob> {
                 clipped: border,
             });
         }
+    }
+    out
+}
+
+/// A connected set of foreground pixels (8-neighbour) and its moments: the count `n` and the
+/// sums of u, v, u², uv and v² over its pixels (integers, exact), and whether it touches the
+/// image border.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Component {
+    n: usize,
+    su: u64,
+    sv: u64,
+    suu: u64,
+    suv: u64,
+    svv: u64,
+    border: bool,
+}
+
+/// The connected components of `fg` (`w × h`, 8-neighbour), in the raster order of their first
+/// pixel. Labelled by runs: each row's runs of foreground are joined (union–find) to the runs
+/// of the row above that touch them, diagonals included, and a run's moments are closed-form
+/// sums. A pixel is read once, where a flood fill reads each of its 8 neighbours.
+fn components(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
+    // Runs [u0, u1) of row v, in raster order.
+    let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+    let mut parent: Vec<usize> = Vec::new();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut above = 0..0;
+    for (v, row) in fg.chunks_exact(w).enumerate().take(h) {
+        let first = runs.len();
+        let mut u = 0;
+        while u < w {
+            let Some(u0) = row[u..].iter().position(|&f| f).map(|k| u + k) else {
+                break;
+            };
+            let u1 = row[u0..].iter().position(|&f| !f).map_or(w, |k| u0 + k);
+            let me = runs.len();
+            runs.push((v, u0, u1));
+            parent.push(me);
+            // Runs above that touch [u0 − 1, u1 + 1): they start before u1 + 1 and end after
+            // u0 − 1. The row above's runs are sorted, so skip those that end too early.
+            while above.start < above.end && runs[above.start].2 < u0 {
+                above.start += 1;
+            }
+            let mut k = above.start;
+            while k < above.end && runs[k].1 <= u1 {
+                let (a, b) = (root(&mut parent, k), root(&mut parent, me));
+                // The smaller index (the earlier run) stays the root.
+                let (lo, hi) = (a.min(b), a.max(b));
+                parent[hi] = lo;
+                k += 1;
+            }
+            // The last run above that touched may touch the next run of this row too.
+            above.start = k.saturating_sub(1).max(above.start);
+            u = u1;
+        }
+        above = first..runs.len();
+    }
+    // Moments per root; a root is its component's first run, so raster order is root order.
+    let mut index = vec![usize::MAX; runs.len()];
+    let mut out: Vec<Component> = Vec::new();
+    for i in 0..runs.len() {
+        let r = root(&mut parent, i);
+        if index[r] == usize::MAX {
+            index[r] = out.len();
+            out.push(Component::default());
+        }
+        let (v, u0, u1) = runs[i];
+        let c = &mut out[index[r]];
+        let (len, v64) = ((u1 - u0) as u64, v as u64);
+        // Σu and Σu² over u0..u1 by the formulas for 0..n.
+        let s1 = |n: u64| n * n.saturating_sub(1) / 2;
+        let s2 = |n: u64| n * n.saturating_sub(1) * (2 * n).saturating_sub(1) / 6;
+        let su = s1(u1 as u64) - s1(u0 as u64);
+        c.n += u1 - u0;
+        c.su += su;
+        c.sv += len * v64;
+        c.suu += s2(u1 as u64) - s2(u0 as u64);
+        c.suv += su * v64;
+        c.svv += len * v64 * v64;
+        c.border |= u0 == 0 || u1 == w || v == 0 || v + 1 == h;
     }
     out
 }
@@ -754,6 +815,113 @@ fn view_obs(pose: usize, circles: &[Circle], target: &Target) -> crate::extrinsi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The components of `fg` by flood fill from each unseen pixel in raster order: the
+    /// oracle of [`components`].
+    fn components_by_flood_fill(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
+        let mut seen = vec![false; w * h];
+        let mut out = Vec::new();
+        for start in 0..w * h {
+            if !fg[start] || seen[start] {
+                continue;
+            }
+            seen[start] = true;
+            let mut stack = vec![start];
+            let mut c = Component::default();
+            while let Some(p) = stack.pop() {
+                let (u, v) = (p % w, p / w);
+                let (u64_, v64) = (u as u64, v as u64);
+                c.n += 1;
+                c.su += u64_;
+                c.sv += v64;
+                c.suu += u64_ * u64_;
+                c.suv += u64_ * v64;
+                c.svv += v64 * v64;
+                c.border |= u == 0 || v == 0 || u + 1 == w || v + 1 == h;
+                for nv in v.saturating_sub(1)..(v + 2).min(h) {
+                    for nu in u.saturating_sub(1)..(u + 2).min(w) {
+                        let q = nv * w + nu;
+                        if fg[q] && !seen[q] {
+                            seen[q] = true;
+                            stack.push(q);
+                        }
+                    }
+                }
+            }
+            out.push(c);
+        }
+        out
+    }
+
+    #[test]
+    fn run_labelling_finds_the_flood_fills_components() {
+        // Random masks of several densities (isolated pixels, diagonal chains, U shapes whose
+        // arms join rows later, everything touching) and sizes down to one row or column:
+        // the same components, moments and order as a flood fill.
+        let mut state = 11u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for (w, h) in [(1, 1), (1, 9), (9, 1), (13, 7), (40, 31), (64, 64)] {
+            for density in [5u64, 30, 50, 70, 95] {
+                let fg: Vec<bool> = (0..w * h).map(|_| next() % 100 < density).collect();
+                let got = components(&fg, w, h);
+                assert_eq!(
+                    got,
+                    components_by_flood_fill(&fg, w, h),
+                    "{w} × {h}, {density}%"
+                );
+                assert_eq!(
+                    got.iter().map(|c| c.n).sum::<usize>(),
+                    fg.iter().filter(|f| **f).count()
+                );
+            }
+        }
+        // A spiral's arms meet only at its end: one component.
+        let (w, h) = (9, 9);
+        let mut fg = vec![false; w * h];
+        for (u, v) in [
+            (1, 1),
+            (2, 1),
+            (3, 1),
+            (4, 1),
+            (5, 1),
+            (6, 1),
+            (7, 1),
+            (7, 2),
+            (7, 3),
+            (7, 4),
+            (7, 5),
+            (7, 6),
+            (7, 7),
+            (6, 7),
+            (5, 7),
+            (4, 7),
+            (3, 7),
+            (2, 7),
+            (1, 7),
+            (1, 6),
+            (1, 5),
+            (1, 4),
+            (1, 3),
+            (3, 3),
+            (4, 3),
+            (5, 3),
+            (5, 4),
+            (5, 5),
+            (4, 5),
+            (3, 5),
+            (2, 4),
+        ] {
+            fg[v * w + u] = true;
+        }
+        let spiral = components(&fg, w, h);
+        assert_eq!(spiral.len(), 1);
+        assert_eq!(spiral, components_by_flood_fill(&fg, w, h));
+    }
 
     #[test]
     fn foreground_matches_the_window_mean_at_every_pixel() {
