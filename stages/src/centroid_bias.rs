@@ -8,6 +8,8 @@
 //! the area centroid of the resulting polygon (Green's theorem), and compare like with like:
 //! `observed − offset` is an unbiased measurement of the projected centre.
 
+use std::sync::LazyLock;
+
 use nalgebra::{Point3, Vector2};
 
 use crate::camera::Camera;
@@ -16,6 +18,15 @@ use crate::geometry::Iso3;
 /// Rim samples: the polygon's centroid differs from the curve's by O((2π/N)²·offset), far
 /// below 1e-4 px at this N.
 const RIM_SAMPLES: usize = 128;
+
+/// The rim's directions `(cos a, sin a)` at `a = 2πk/N`: the same for every circle, so computed
+/// once: the sines and cosines were half of this function's instructions.
+static UNIT_RIM: LazyLock<[Vector2<f64>; RIM_SAMPLES]> = LazyLock::new(|| {
+    std::array::from_fn(|k| {
+        let a = std::f64::consts::TAU * k as f64 / RIM_SAMPLES as f64;
+        Vector2::new(a.cos(), a.sin())
+    })
+});
 
 /// Centroid of the image of a disc minus the image of its centre, pixels. `None` if any rim
 /// point falls behind the camera.
@@ -27,9 +38,8 @@ pub fn offset(
 ) -> Option<Vector2<f64>> {
     let centre = camera.project(&(pose_cam_world * Point3::new(centre_mm.x, centre_mm.y, 0.0)))?;
     let mut rim = Vec::with_capacity(RIM_SAMPLES);
-    for k in 0..RIM_SAMPLES {
-        let a = std::f64::consts::TAU * k as f64 / RIM_SAMPLES as f64;
-        let w = centre_mm + Vector2::new(a.cos(), a.sin()) * radius_mm;
+    for unit in UNIT_RIM.iter() {
+        let w = centre_mm + unit * radius_mm;
         rim.push(camera.project(&(pose_cam_world * Point3::new(w.x, w.y, 0.0)))? - centre);
     }
     // Area centroid of the polygon (coordinates relative to the centre's image, for precision).
