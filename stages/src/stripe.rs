@@ -79,14 +79,17 @@ trait Level:
 {
     const HALF: Self;
     const LOWEST: Self;
+    const ONE: Self;
 }
 impl Level for f32 {
     const HALF: Self = 0.5;
     const LOWEST: Self = f32::MIN;
+    const ONE: Self = 1.0;
 }
 impl Level for f64 {
     const HALF: Self = 0.5;
     const LOWEST: Self = f64::MIN;
+    const ONE: Self = 1.0;
 }
 
 /// A float image for the profiles.
@@ -254,9 +257,12 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
     let (left, mid, right) = (&line[..n - 2 * w], &line[w..n - w], &line[2 * w..]);
     let response = |l: P, c: P, r: P| c - P::HALF * (l + r);
     let mut best = [P::LOWEST; LANES];
-    // Chunk indices as u32, as narrow as the f32 responses, so that the selects vectorise
-    // together (a line is far shorter than 2³² pixels).
-    let mut at = [0u32; LANES];
+    // Chunk indices in the responses' own type, so that one comparison's mask selects both
+    // the response and its index and the selects vectorise together (integer indices of
+    // another width were selected lane by lane). Whole numbers are exact in f32 up to 2²⁴
+    // chunks, far beyond the longest line decode admits (MAX_SIDE_PX).
+    let mut at = [P::default(); LANES];
+    let mut chunk = P::default();
     let (l8, c8, r8) = (
         left.chunks_exact(LANES),
         mid.chunks_exact(LANES),
@@ -270,18 +276,19 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
         .zip(r8.remainder())
         .enumerate()
         .map(|(k, ((l, c), r))| (response(*l, *c, *r).into(), body + k));
-    for (chunk, ((l, c), r)) in (0u32..).zip(l8.zip(c8).zip(r8)) {
+    for ((l, c), r) in l8.zip(c8).zip(r8) {
         for i in 0..LANES {
             let v = response(l[i], c[i], r[i]);
             let better = v > best[i];
             best[i] = if better { v } else { best[i] };
             at[i] = if better { chunk } else { at[i] };
         }
+        chunk = chunk + P::ONE;
     }
     let (v, k) = best
         .into_iter()
         .map(Into::into)
-        .zip((0..LANES).map(|i| at[i] as usize * LANES + i))
+        .zip((0..LANES).map(|i| at[i].into() as usize * LANES + i))
         .chain(tail)
         .fold((f64::MIN, usize::MAX), |(bv, bk), (v, k)| {
             if v > bv || (v == bv && k < bk) {
