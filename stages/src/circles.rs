@@ -858,13 +858,7 @@ mod tests {
         // Random masks of several densities (isolated pixels, diagonal chains, U shapes whose
         // arms join rows later, everything touching) and sizes down to one row or column:
         // the same components, moments and order as a flood fill.
-        let mut state = 11u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = crate::solve::xorshift(11);
         for (w, h) in [(1, 1), (1, 9), (9, 1), (13, 7), (40, 31), (64, 64)] {
             for density in [5u64, 30, 50, 70, 95] {
                 let fg: Vec<bool> = (0..w * h).map(|_| next() % 100 < density).collect();

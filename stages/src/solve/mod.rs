@@ -20,11 +20,61 @@ pub fn robust_sigma(r: &[f64]) -> f64 {
 /// linear time (the detectors take medians and percentiles of whole images); `None` when
 /// `k` is out of range. `v` is left partly reordered.
 pub fn order_statistic(v: &mut [f64], k: usize) -> Option<f64> {
-    if k >= v.len() {
+    let n = v.len();
+    if k >= n {
         return None;
+    }
+    // A percentile near either end (the detectors' 1%, 99% and 99.95%) of many values: the
+    // few values beyond it, kept in a heap.
+    let beyond = k.min(n - 1 - k);
+    if n >= TAIL_MIN_LEN && beyond <= n / TAIL_FRACTION {
+        return Some(tail_order_statistic(v, k));
     }
     let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
     Some(*x)
+}
+
+/// [`order_statistic`] keeps the values beyond a percentile in a heap from this many values on…
+const TAIL_MIN_LEN: usize = 4096;
+/// …when they are at most this fraction of them (1/64: 1.6%).
+const TAIL_FRACTION: usize = 64;
+
+/// `f64::total_cmp`'s order as integers: the bits, with all but the sign flipped for negative
+/// values. Its own inverse.
+#[inline]
+fn total_key(x: i64) -> i64 {
+    x ^ (((x >> 63) as u64) >> 1) as i64
+}
+
+/// The `k`-th smallest of `v` by a heap of the `t + 1` values at the near end, `t` = the
+/// number of values beyond rank `k` on that side. A value enters only when it beats the heap's
+/// worst, which a few thousand values out of hundreds of thousands do; one comparison for the
+/// rest, where a selection moves every value several times. Values equal under
+/// `f64::total_cmp` are equal bits, so the result is the selection's to the bit.
+fn tail_order_statistic(v: &[f64], k: usize) -> f64 {
+    use std::collections::BinaryHeap;
+    let n = v.len();
+    // Keys oriented so that the heap (a max-heap) holds the smallest keys: for the lower
+    // tail the keys themselves, for the upper tail their negation (bitwise not keeps the
+    // order reversed without overflow).
+    let upper = k > n - 1 - k;
+    let orient = |x: f64| {
+        let key = total_key(x.to_bits() as i64);
+        if upper { !key } else { key }
+    };
+    let keep = if upper { n - k } else { k + 1 };
+    let mut heap: BinaryHeap<i64> = v[..keep].iter().map(|&x| orient(x)).collect();
+    let mut worst = heap.peek().copied().unwrap_or(i64::MAX);
+    for &x in &v[keep..] {
+        let key = orient(x);
+        if key < worst {
+            heap.pop();
+            heap.push(key);
+            worst = heap.peek().copied().unwrap_or(i64::MAX);
+        }
+    }
+    let key = if upper { !worst } else { worst };
+    f64::from_bits(total_key(key) as u64)
 }
 
 /// A two-entry memo for what a residual computes from a few parameters (a view's pose from X
@@ -57,6 +107,18 @@ impl<K: Copy + PartialEq, V: Copy> Memo2<K, V> {
     }
 }
 
+/// A small deterministic generator for tests (xorshift64): the next value on each call.
+#[cfg(test)]
+pub(crate) fn xorshift(seed: u64) -> impl FnMut() -> u64 {
+    let mut state = seed;
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -72,6 +134,60 @@ mod tests {
             order_statistic(&mut [1.0, f64::NAN, 0.0], 2).map(f64::is_nan),
             Some(true)
         );
+    }
+
+    #[test]
+    fn tail_percentiles_are_the_selected_value() {
+        // Long enough for the heap: both tails at and inside the 1/64 limit, of noise, of few
+        // distinct values (ties), of sorted and reversed runs (every value enters the heap),
+        // of constant data, with ±0, infinities and NaNs of both signs: to the bit what a
+        // full selection gives.
+        let mut next = xorshift(5);
+        let n = 20_000;
+        let noise: Vec<f64> = (0..n)
+            .map(|_| (next() % 1_000_000) as f64 / 7.0 - 5e4)
+            .collect();
+        let levels: Vec<f64> = (0..n).map(|_| (next() % 5) as f64).collect();
+        let sorted: Vec<f64> = (0..n).map(|k| k as f64).collect();
+        let reversed: Vec<f64> = sorted.iter().rev().copied().collect();
+        let constant = vec![3.5; n];
+        let mut special = noise.clone();
+        for (k, x) in special.iter_mut().enumerate().step_by(97) {
+            *x = [
+                0.0,
+                -0.0,
+                f64::NAN,
+                -f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+            ][k % 6];
+        }
+        let limit = n / TAIL_FRACTION;
+        for data in [&noise, &levels, &sorted, &reversed, &constant, &special] {
+            for k in [0, 1, 57, limit, n - 1 - limit, n - 58, n - 2, n - 1] {
+                let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
+                let got = order_statistic(&mut data.clone(), k).expect("k in range");
+                assert_eq!(got.to_bits(), want.to_bits(), "k {k}");
+                assert_eq!(
+                    tail_order_statistic(data, k).to_bits(),
+                    want.to_bits(),
+                    "k {k}"
+                );
+            }
+        }
+        for x in [
+            0.0,
+            -0.0,
+            1.5,
+            -1.5,
+            f64::MAX,
+            f64::MIN,
+            f64::NAN,
+            -f64::NAN,
+        ] {
+            let b = x.to_bits() as i64;
+            assert_eq!(total_key(total_key(b)), b);
+        }
     }
 
     #[test]
