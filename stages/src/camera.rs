@@ -144,6 +144,59 @@ pub fn project<T: Real>(c: &[T; 8], p_c: [T; 3]) -> Option<[T; 2]> {
     Some(normalised_to_pixel(c, [p_c[0] / p_c[2], p_c[1] / p_c[2]]))
 }
 
+/// A point's pixel and its derivatives in closed form, for camera parameters `c` as in
+/// [`normalised_to_pixel`]: `(q, ∂q/∂c, ∂q/∂p_c)`, rows u and v. `None` behind the camera.
+/// What [`project`] gives on dual numbers, without carrying every parameter of a problem
+/// through the distortion: the solvers chain these eleven to their own parameters.
+pub type ProjectionJacobian = ([f64; 2], [[f64; 8]; 2], [[f64; 3]; 2]);
+
+/// See [`ProjectionJacobian`].
+pub fn project_with_jacobian(c: &[f64; 8], p_c: &Vector3<f64>) -> Option<ProjectionJacobian> {
+    if p_c.z <= 0.0 {
+        return None;
+    }
+    let [fu, fv, _, _, k1, k2, p1, p2] = *c;
+    let inv_z = 1.0 / p_c.z;
+    let (x, y) = (p_c.x * inv_z, p_c.y * inv_z);
+    let [xd, yd] = distort([k1, k2, p1, p2], [x, y]);
+    let q = [fu * xd + c[2], fv * yd + c[3]];
+    let r2 = x * x + y * y;
+    let (xy2, r4) = (2.0 * x * y, r2 * r2);
+    let dc = [
+        [
+            xd,
+            0.0,
+            1.0,
+            0.0,
+            fu * x * r2,
+            fu * x * r4,
+            fu * xy2,
+            fu * (r2 + 2.0 * x * x),
+        ],
+        [
+            0.0,
+            yd,
+            0.0,
+            1.0,
+            fv * y * r2,
+            fv * y * r4,
+            fv * (r2 + 2.0 * y * y),
+            fv * xy2,
+        ],
+    ];
+    // ∂q/∂p = diag(fu, fv) · ∂d/∂n · ∂n/∂p, with ∂n/∂p = [[1, 0, −x], [0, 1, −y]] / z.
+    let jn = Distortion { k1, k2, p1, p2 }.jacobian(Vector2::new(x, y));
+    let row = |f: f64, a: f64, b: f64| {
+        let (a, b) = (f * a * inv_z, f * b * inv_z);
+        [a, b, -(a * x + b * y)]
+    };
+    let dp = [
+        row(fu, jn[(0, 0)], jn[(0, 1)]),
+        row(fv, jn[(1, 0)], jn[(1, 1)]),
+    ];
+    Some((q, dc, dp))
+}
+
 impl Camera {
     /// Pixel of a point in the camera frame, or `None` behind the camera (z ≤ 0).
     pub fn project(&self, p_c: &Point3<f64>) -> Option<Vector2<f64>> {
@@ -198,6 +251,48 @@ mod tests {
                 p2: -3e-4,
             },
         }
+    }
+
+    #[test]
+    fn closed_form_projection_derivatives_are_the_dual_numbers() {
+        // Value and all eleven derivatives against dual numbers through `project`, for the
+        // paper's camera and a strongly distorted one, at points across the field of view:
+        // to 1e-12 of each row's largest derivative (the same arithmetic in another order).
+        use crate::solve::dual::Dual;
+        let strong = [900.0, 880.0, 330.0, 250.0, -0.35, 0.12, -2e-3, 1.5e-3];
+        let paper = paper();
+        let (k, d) = (paper.intrinsics, paper.distortion);
+        let paper = [k.fu, k.fv, k.u0, k.v0, d.k1, d.k2, d.p1, d.p2];
+        for c in [paper, strong] {
+            for p in [
+                Vector3::new(0.0, 0.0, 300.0),
+                Vector3::new(40.0, -25.0, 310.0),
+                Vector3::new(-90.0, 70.0, 280.0),
+                Vector3::new(120.0, 95.0, 400.0),
+            ] {
+                let (q, dc, dp) = project_with_jacobian(&c, &p).expect("in front");
+                let cd: [Dual<11>; 8] = std::array::from_fn(|i| Dual::var(c[i], i));
+                let pd: [Dual<11>; 3] = std::array::from_fn(|i| Dual::var(p[i], 8 + i));
+                let want = project(&cd, pd).expect("in front");
+                for i in 0..2 {
+                    let got: Vec<f64> = dc[i].iter().chain(&dp[i]).copied().collect();
+                    let scale = want[i].d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    assert!(
+                        (q[i] - want[i].v).abs() < 1e-9,
+                        "value {i}: {} vs {}",
+                        q[i],
+                        want[i].v
+                    );
+                    for (s, (a, b)) in got.iter().zip(&want[i].d).enumerate() {
+                        assert!(
+                            (a - b).abs() <= 1e-12 * scale,
+                            "row {i}, slot {s}: {a} vs {b}"
+                        );
+                    }
+                }
+            }
+        }
+        assert!(project_with_jacobian(&paper, &Vector3::new(1.0, 1.0, 0.0)).is_none());
     }
 
     #[test]

@@ -694,11 +694,26 @@ impl Residuals for Problem<'_> {
                 let w = self.obs.views[v].world_mm[k];
                 let p = (pose() * Point3::new(w.x, w.y, 0.0)).coords;
                 let m = self.circles[v][k];
-                let q = camera::project(&cam_d, moved(&p, true));
-                (
-                    q.map(|q| ([q[0] - D::c(m.x), q[1] - D::c(m.y)], 2)),
-                    self.sigma_circle,
-                )
+                let mut c = [0.0; CAMERA_LEN];
+                c.copy_from_slice(&x[..CAMERA_LEN]);
+                // The pixel's derivatives in closed form, by the camera and by the point; the
+                // point moves by δ as p + ω × p + τ, so ∂p/∂ω = −[p]× and ∂p/∂τ = I.
+                let q = camera::project_with_jacobian(&c, &p).map(|(q, dc, dp)| {
+                    let skew = [[0.0, p.z, -p.y], [-p.z, 0.0, p.x], [p.y, -p.x, 0.0]];
+                    let residual = |i: usize, observed: f64| D {
+                        v: q[i] - observed,
+                        d: std::array::from_fn(|s| match s {
+                            SEED_CAM..SEED_OMEGA => dc[i][s - SEED_CAM],
+                            SEED_OMEGA..SEED_TAU => {
+                                (0..3).map(|j| dp[i][j] * skew[j][s - SEED_OMEGA]).sum()
+                            }
+                            SEED_TAU..SEED_PLANE => dp[i][s - SEED_TAU],
+                            _ => 0.0,
+                        }),
+                    };
+                    ([residual(0, m.x), residual(1, m.y)], 2)
+                });
+                (q, self.sigma_circle)
             }
             Kind::Stripe => {
                 let q = self.obs.stripes[v][k];
