@@ -3,7 +3,7 @@
 //! A transform is an [`Iso3`] (rotation + translation in mm) named `pose_<to>_<from>`; see the
 //! crate docs for the frames. Rotation vectors are axis × angle in radians.
 
-use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 /// A rigid transform T_to←from: `p_to = pose * p_from`, translation in millimetres.
 pub type Iso3 = Isometry3<f64>;
@@ -45,6 +45,24 @@ pub fn rot_z(angle_rad: f64) -> Iso3 {
 /// A pure translation.
 pub fn translation(t_mm: Vector3<f64>) -> Iso3 {
     Iso3::from_parts(Translation3::from(t_mm), UnitQuaternion::identity())
+}
+
+/// The left Jacobian of SO(3) at the rotation vector `phi`: `exp(φ + dφ) ≈ exp(J·dφ)·exp(φ)`,
+/// so that `∂(exp(φ)·v)/∂φ = −[exp(φ)·v]× · J`. `I + (1 − cos θ)/θ²·[φ]× + (θ − sin θ)/θ³·[φ]×²`,
+/// by its series below θ = 1e-4 rad (where the closed form loses digits).
+pub fn so3_left_jacobian(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let theta2 = phi.norm_squared();
+    let (a, b) = if theta2 < 1e-8 {
+        (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
+    } else {
+        let theta = theta2.sqrt();
+        (
+            (1.0 - theta.cos()) / theta2,
+            (theta - theta.sin()) / (theta2 * theta),
+        )
+    };
+    let k = phi.cross_matrix();
+    Matrix3::identity() + k * a + k * k * b
 }
 
 /// The rotation about `axis` (need not be unit, must be non-zero) by `angle_rad`.

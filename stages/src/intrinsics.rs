@@ -9,12 +9,12 @@
 //!
 //! Covariance: `σ̂²·(JᵀJ)⁻¹` with σ̂² the a-posteriori variance of the residuals.
 
-use nalgebra::{DMatrix, Matrix3, Point3, Vector2};
+use nalgebra::{DMatrix, Matrix3, Point3, Vector2, Vector3};
 
 use crate::camera::{Camera, Distortion, Intrinsics};
 use crate::centroid_bias;
 use crate::extrinsics::{ViewObs, pose_from_homography};
-use crate::geometry::Iso3;
+use crate::geometry::{Iso3, so3_left_jacobian};
 use crate::solve::homography::{homography, null_vector};
 use crate::solve::lm::{self, Residuals};
 use crate::solve::params::{
@@ -180,6 +180,36 @@ impl Residuals for Bundle<'_> {
         out[0] = q.x - m.x;
         out[1] = q.y - m.y;
     }
+    /// In closed form ([`crate::camera::project_with_jacobian`]): the point is
+    /// `p = exp(δr)·R0·w + t`, so `∂p/∂t = I` and `∂p/∂δr = −[p − t]×·J_l(δr)`.
+    fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
+        let (v, k) = self.index[b];
+        let o = CAMERA_LEN + POSE_LEN * v;
+        let pose = self.params[v].pose(&x[o..o + POSE_LEN]);
+        let w = self.views[v].world_mm[k];
+        let p = (pose * Point3::new(w.x, w.y, 0.0)).coords;
+        let mut c = [0.0; CAMERA_LEN];
+        c.copy_from_slice(&x[..CAMERA_LEN]);
+        let Some((q, dc, dp)) = crate::camera::project_with_jacobian(&c, &p) else {
+            return false;
+        };
+        let m = self.obs[v][k];
+        r[0] = q[0] - m.x;
+        r[1] = q[1] - m.y;
+        let rotated = p - pose.translation.vector;
+        let dr =
+            -rotated.cross_matrix() * so3_left_jacobian(&Vector3::new(x[o], x[o + 1], x[o + 2]));
+        for i in 0..2 {
+            for (kk, d) in dc[i].iter().enumerate() {
+                jac[kk * 2 + i] = *d;
+            }
+            for l in 0..3 {
+                jac[(CAMERA_LEN + l) * 2 + i] = (0..3).map(|j| dp[i][j] * dr[(j, l)]).sum();
+                jac[(CAMERA_LEN + 3 + l) * 2 + i] = dp[i][l];
+            }
+        }
+        true
+    }
     fn step(&self, j: usize, xj: f64) -> f64 {
         // Distortion coefficients act on r² ≈ 0.1: a fixed small step.
         if (4..CAMERA_LEN).contains(&j) {
@@ -313,4 +343,75 @@ fn node(
     Ok(vec![crate::flow::Value::Camera(std::sync::Arc::new(
         estimate(&views.views, &params)?,
     ))])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::iso_from_rotvec;
+
+    #[test]
+    fn bundle_jacobian_agrees_with_central_differences() {
+        // Two tilted views of a 4 × 3 grid, at parameters away from the reference rotations
+        // (δr ≠ 0, where the left Jacobian is not I) and with distortion.
+        let grid: Vec<Vector2<f64>> = (0..12)
+            .map(|k| Vector2::new((k % 4) as f64 * 50.0 - 75.0, (k / 4) as f64 * 50.0 - 50.0))
+            .collect();
+        let poses = [
+            iso_from_rotvec(Vector3::new(0.3, -0.2, 0.1), Vector3::new(5.0, -3.0, 300.0)),
+            iso_from_rotvec(
+                Vector3::new(-0.25, 0.35, -0.05),
+                Vector3::new(-8.0, 4.0, 350.0),
+            ),
+        ];
+        let views: Vec<ViewObs> = (0..2)
+            .map(|pose| ViewObs {
+                pose,
+                world_mm: grid.clone(),
+                pixel: grid
+                    .iter()
+                    .map(|g| Vector2::new(g.x + 320.0, g.y + 240.0))
+                    .collect(),
+                radius_mm: Vec::new(),
+            })
+            .collect();
+        let obs: Vec<Vec<Vector2<f64>>> = views.iter().map(|v| v.pixel.clone()).collect();
+        let mut x = vec![1200.0, 1180.0, 330.0, 250.0, -0.2, 0.05, 1e-3, -2e-3];
+        let mut params = Vec::new();
+        for (p, dr) in poses
+            .iter()
+            .zip([[0.02, -0.01, 0.015], [-0.03, 0.02, 0.01]])
+        {
+            let (param, x0) = PoseParam::new(p);
+            params.push(param);
+            x.extend_from_slice(&dr);
+            x.extend_from_slice(&x0[3..]);
+        }
+        let index: Vec<(usize, usize)> =
+            (0..2).flat_map(|v| (0..12).map(move |k| (v, k))).collect();
+        let block_params = index
+            .iter()
+            .map(|&(v, _)| {
+                std::array::from_fn(|i| {
+                    if i < CAMERA_LEN {
+                        i
+                    } else {
+                        CAMERA_LEN + POSE_LEN * v + i - CAMERA_LEN
+                    }
+                })
+            })
+            .collect();
+        let bundle = Bundle {
+            views: &views,
+            obs: &obs,
+            params,
+            index,
+            block_params,
+        };
+        // Central differences at the solver's steps are exact to ~1e-8 of a column's largest
+        // entry (truncation O(h²), round-off ε·|r|/h); a wrong derivative is off by O(1).
+        let worst = lm::jacobian_discrepancy(&bundle, &x);
+        assert!(worst < 1e-6, "discrepancy {worst:e}");
+        assert!(worst > 0.0, "the exact Jacobian was not used");
+    }
 }
