@@ -162,23 +162,40 @@ fn linearise(
     let mut jac: Vec<f64> = Vec::new();
     let mut cols: Vec<usize> = Vec::new();
     let mut exact: Vec<f64> = Vec::new();
+    // The previous block's parameters: most blocks read the same ones as the block before
+    // (a view's circles, a session's stripe samples), whose free slots are then known, and
+    // whose exact Jacobian is then the batch's row as it stands when every one is free.
+    let mut last_params: Vec<usize> = Vec::new();
+    let mut all_free = false;
     for b in 0..problem.n_blocks() {
         let m = problem.block_len(b);
         r0.resize(m, 0.0);
         rp.resize(m, 0.0);
         let params = problem.block_params(b);
-        jac.clear();
-        cols.clear();
+        let same_params = params == last_params.as_slice();
+        if !same_params {
+            last_params.clear();
+            last_params.extend_from_slice(params);
+            cols.clear();
+            cols.extend(params.iter().map(|&j| slot[j]).filter(|&s| s != usize::MAX));
+            all_free = cols.len() == params.len();
+        }
         exact.resize(m * params.len(), 0.0);
-        if problem.eval_jacobian(b, x, &mut r0, &mut exact) {
-            for (k, &j) in params.iter().enumerate() {
-                if slot[j] != usize::MAX {
-                    jac.extend_from_slice(&exact[k * m..(k + 1) * m]);
-                    cols.push(slot[j]);
+        let jacobian = if problem.eval_jacobian(b, x, &mut r0, &mut exact) {
+            if all_free {
+                &exact
+            } else {
+                jac.clear();
+                for (k, &j) in params.iter().enumerate() {
+                    if slot[j] != usize::MAX {
+                        jac.extend_from_slice(&exact[k * m..(k + 1) * m]);
+                    }
                 }
+                &jac
             }
         } else {
             problem.eval(b, x, &mut r0);
+            jac.clear();
             for &j in params {
                 if slot[j] == usize::MAX {
                     continue;
@@ -188,11 +205,11 @@ fn linearise(
                 problem.eval(b, &xw, &mut rp);
                 xw[j] = x[j];
                 jac.extend(rp.iter().zip(&r0).map(|(p, q)| (p - q) / h));
-                cols.push(slot[j]);
             }
-        }
+            &jac
+        };
         total += r0.iter().map(|r| r * r).sum::<f64>();
-        batch.push(&mut sums, m, &jac, &cols, &r0);
+        batch.push(&mut sums, m, jacobian, &cols, same_params, &r0);
     }
     batch.flush(&mut sums);
     let upper = &sums.upper;
@@ -226,8 +243,18 @@ struct Batch {
 impl Batch {
     /// Adds one block: `m` residuals `r`, its Jacobian `jac` column after column (`m` values
     /// each) over the free slots `cols`.
-    fn push(&mut self, sums: &mut Sums, m: usize, jac: &[f64], cols: &[usize], r: &[f64]) {
-        if cols != self.cols.as_slice() || self.res.len() + m > BATCH_ROWS {
+    /// `same_cols` says that `cols` are the previous block's (which the batch holds, then).
+    fn push(
+        &mut self,
+        sums: &mut Sums,
+        m: usize,
+        jac: &[f64],
+        cols: &[usize],
+        same_cols: bool,
+        r: &[f64],
+    ) {
+        let other = !same_cols && cols != self.cols.as_slice();
+        if other || self.res.len() + m > BATCH_ROWS {
             self.flush(sums);
             self.cols.clear();
             self.cols.extend_from_slice(cols);
@@ -615,11 +642,12 @@ mod tests {
         let runs = [(0, 40), (1, 300), (2, 3), (3, 200), (1, 1), (0, 7)];
         for (b, &(set, count)) in runs.iter().enumerate() {
             let cols = col_sets[set];
-            for _ in 0..count {
+            for i in 0..count {
                 let m = 1 + b % 3;
+                // As linearise says it: the run's first block has other columns.
                 let jac: Vec<f64> = (0..m * cols.len()).map(|_| next()).collect();
                 let r: Vec<f64> = (0..m).map(|_| next()).collect();
-                batch.push(&mut sums, m, &jac, cols, &r);
+                batch.push(&mut sums, m, &jac, cols, i > 0, &r);
                 for (a, &ia) in cols.iter().enumerate() {
                     let ja = &jac[a * m..(a + 1) * m];
                     jtr[ia] += ja.iter().zip(&r).map(|(p, q)| p * q).sum::<f64>();
