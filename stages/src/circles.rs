@@ -290,12 +290,20 @@ fn components(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
 /// The integral image of `ink` (`w × h`), `(w + 1) × (h + 1)` with a zero first row and
 /// column: entry `(v, u)` is the sum over rows `< v` and columns `< u`.
 fn integral_image(ink: &[f64], w: usize, h: usize) -> Vec<f64> {
-    let mut integral = vec![0.0f64; (w + 1) * (h + 1)];
-    for v in 0..h {
+    let stride = w + 1;
+    let mut integral = vec![0.0f64; stride * (h + 1)];
+    if w == 0 {
+        return integral;
+    }
+    // Row v + 1 from row v and the running sum of ink's row v, on zipped slices (no index
+    // checks in the loop); the sums are the same, in the same order.
+    for (v, ink_row) in ink.chunks_exact(w).enumerate().take(h) {
+        let (done, rest) = integral.split_at_mut((v + 1) * stride);
+        let above = &done[v * stride + 1..];
         let mut row = 0.0;
-        for u in 0..w {
-            row += ink[v * w + u];
-            integral[(v + 1) * (w + 1) + u + 1] = integral[v * (w + 1) + u + 1] + row;
+        for ((out, &up), &x) in rest[1..stride].iter_mut().zip(above).zip(ink_row) {
+            row += x;
+            *out = up + row;
         }
     }
     integral
@@ -634,13 +642,20 @@ fn gravity_centroid(
     };
     // Background plane from the ring, fitted to the ink (circles bright): dark intrusions of
     // neighbouring circles are bright in ink and are dropped above the ring's median.
+    // Which pixels of the window lie in the dilated ellipse, kept for the weights below. A
+    // pixel outside the ring's outer ellipse is outside the inner one too (each step of the
+    // test is monotonic in `grow`, rounding included), so that one test decides both.
     let mut ring_px = Vec::new();
+    let mut in_window = Vec::new();
     for v in v0 as usize..=v1 as usize {
         for u in u0 as usize..=u1 as usize {
             let p = Vector2::new(u as f64, v as f64);
-            if inside(p, m + ring) && !inside(p, m) {
+            let outer = inside(p, m + ring);
+            let within = outer && inside(p, m);
+            if outer && !within {
                 ring_px.push((p, ink[v * w + u]));
             }
+            in_window.push(within);
         }
     }
     if ring_px.len() < 8 {
@@ -663,10 +678,11 @@ fn gravity_centroid(
     let plane = ata.try_inverse()? * atb;
     // Contrast weights over the dilated ellipse.
     let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
+    let mut within = in_window.iter();
     for v in v0 as usize..=v1 as usize {
         for u in u0 as usize..=u1 as usize {
             let p = Vector2::new(u as f64, v as f64);
-            if !inside(p, m) {
+            if within.next() != Some(&true) {
                 continue;
             }
             let bg = plane.x + plane.y * (p.x - c.x) + plane.z * (p.y - c.y);
