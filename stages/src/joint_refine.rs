@@ -699,14 +699,14 @@ impl Residuals for Problem<'_> {
                 // The pixel's derivatives in closed form, by the camera and by the point; the
                 // point moves by δ as p + ω × p + τ, so ∂p/∂ω = −[p]× and ∂p/∂τ = I.
                 let q = camera::project_with_jacobian(&c, &p).map(|(q, dc, dp)| {
-                    let skew = [[0.0, p.z, -p.y], [-p.z, 0.0, p.x], [p.y, -p.x, 0.0]];
+                    let dp_domega = -p.cross_matrix();
                     let residual = |i: usize, observed: f64| D {
                         v: q[i] - observed,
                         d: std::array::from_fn(|s| match s {
                             SEED_CAM..SEED_OMEGA => dc[i][s - SEED_CAM],
-                            SEED_OMEGA..SEED_TAU => {
-                                (0..3).map(|j| dp[i][j] * skew[j][s - SEED_OMEGA]).sum()
-                            }
+                            SEED_OMEGA..SEED_TAU => (0..3)
+                                .map(|j| dp[i][j] * dp_domega[(j, s - SEED_OMEGA)])
+                                .sum(),
                             SEED_TAU..SEED_PLANE => dp[i][s - SEED_TAU],
                             _ => 0.0,
                         }),
