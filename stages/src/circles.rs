@@ -219,6 +219,9 @@ struct Component {
 /// of the row above that touch them, diagonals included, and a run's moments are closed-form
 /// sums. A pixel is read once, where a flood fill reads each of its 8 neighbours.
 fn components(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
+    if w == 0 {
+        return Vec::new();
+    }
     // Runs [u0, u1) of row v, in raster order.
     let mut runs: Vec<(usize, usize, usize)> = Vec::new();
     let mut parent: Vec<usize> = Vec::new();

@@ -154,6 +154,19 @@ struct Bundle<'a> {
     block_params: Vec<[usize; CAMERA_LEN + POSE_LEN]>,
 }
 
+impl Bundle<'_> {
+    /// The parameters a circle of view `v` reads: the camera, then the view's pose.
+    fn block_params_of(v: usize) -> [usize; CAMERA_LEN + POSE_LEN] {
+        std::array::from_fn(|i| {
+            if i < CAMERA_LEN {
+                i
+            } else {
+                CAMERA_LEN + POSE_LEN * v + (i - CAMERA_LEN)
+            }
+        })
+    }
+}
+
 impl Residuals for Bundle<'_> {
     fn n_params(&self) -> usize {
         CAMERA_LEN + POSE_LEN * self.views.len()
@@ -234,15 +247,7 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
     for (v, view) in views.iter().enumerate() {
         for k in 0..view.world_mm.len() {
             index.push((v, k));
-            let mut bp = [0usize; CAMERA_LEN + POSE_LEN];
-            for (i, slot) in bp.iter_mut().enumerate() {
-                *slot = if i < CAMERA_LEN {
-                    i
-                } else {
-                    CAMERA_LEN + POSE_LEN * v + (i - CAMERA_LEN)
-                };
-            }
-            block_params.push(bp);
+            block_params.push(Bundle::block_params_of(v));
         }
     }
     // Without circle radii there is no bias to predict: one round.
@@ -391,15 +396,7 @@ mod tests {
             (0..2).flat_map(|v| (0..12).map(move |k| (v, k))).collect();
         let block_params = index
             .iter()
-            .map(|&(v, _)| {
-                std::array::from_fn(|i| {
-                    if i < CAMERA_LEN {
-                        i
-                    } else {
-                        CAMERA_LEN + POSE_LEN * v + i - CAMERA_LEN
-                    }
-                })
-            })
+            .map(|&(v, _)| Bundle::block_params_of(v))
             .collect();
         let bundle = Bundle {
             views: &views,
