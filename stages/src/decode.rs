@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use image::{DynamicImage, ImageFormat, ImageReader};
+use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
 use crate::{Error, Result};
 
@@ -79,12 +79,17 @@ pub struct Params {
 }
 
 /// Reads one image and checks its size against session.yaml's `camera`.
+///
+/// The file is opened once: the header's size is checked on the decoder that then reads the
+/// pixels, into a byte buffer kept by each thread for its next image (a fresh buffer for every
+/// image was a zeroed allocation of its whole size, 2% of a session's instructions), and
+/// converted from there to grey levels.
 pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<Decoded> {
     let fail = |message: String| Error::Decode {
         path: path.to_path_buf(),
         message,
     };
-    let reader = ImageReader::open(path)
+    let mut reader = ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
@@ -111,9 +116,17 @@ pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<D
             ));
         }
     }
-    let (w, h) = reader
-        .into_dimensions()
+    // No buffer beyond an image of the session's size at 16-bit RGBA (plus the decoder's own
+    // working memory) is ever needed, so a file that claims more is refused rather than
+    // decompressed.
+    let max_alloc = u64::from(width) * u64::from(height) * 8 + (16 << 20);
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(max_alloc);
+    reader.limits(limits);
+    let decoder = reader
+        .into_decoder()
         .map_err(|e| fail(format!("cannot read the image header: {e}")))?;
+    let (w, h) = decoder.dimensions();
     if w > MAX_SIDE_PX || h > MAX_SIDE_PX {
         return Err(fail(format!(
             "{w} × {h} pixels exceeds the {MAX_SIDE_PX}-pixel limit"
@@ -124,55 +137,76 @@ pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<D
             "the image is {w} × {h} pixels but session.yaml's camera is {width} × {height}"
         )));
     }
-    let mut reader = ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(MAX_SIDE_PX);
-    limits.max_image_height = Some(MAX_SIDE_PX);
-    // The header matched the session's size: no buffer beyond that image at 16-bit RGBA
-    // (plus the decoder's own working memory) is ever needed, so a file that claims more is
-    // refused rather than decompressed.
-    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (16 << 20));
-    reader.limits(limits);
-    let img = reader
-        .decode()
-        .map_err(|e| fail(format!("cannot decode: {e}")))?;
+    let color = decoder.color_type();
+    let bytes = usize::try_from(decoder.total_bytes())
+        .ok()
+        .filter(|&b| b as u64 <= max_alloc)
+        .ok_or_else(|| fail("the decoded image would exceed the decode limit".into()))?;
+    let image = BYTES.with_borrow_mut(|buf| {
+        buf.resize(bytes, 0);
+        let buf = buf.as_mut_slice();
+        decoder
+            .read_image(buf)
+            .map_err(|e| format!("cannot decode: {e}"))?;
+        to_gray(color, w as usize, h as usize, buf)
+    });
     Ok(Decoded {
-        image: to_gray(img).map_err(fail)?,
+        image: image.map_err(fail)?,
         warnings,
     })
 }
 
-fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
-    let (w, h) = (img.width() as usize, img.height() as usize);
+thread_local! {
+    /// The decoder's output of this thread's last image, reused for its next: as large as the
+    /// largest image the thread has read (a 768 × 576 grey PNG: 442 kB).
+    static BYTES: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Grey levels of a decoder's output: `bytes` of `color`, native-endian for 16-bit samples.
+fn to_gray(
+    color: ColorType,
+    w: usize,
+    h: usize,
+    bytes: &[u8],
+) -> std::result::Result<Gray, String> {
     let luma = |r: f32, g: f32, b: f32| 0.299 * r + 0.587 * g + 0.114 * b;
-    let (data, max_level): (Vec<f32>, f32) = match img {
-        DynamicImage::ImageLuma8(b) => (b.into_raw().into_iter().map(f32::from).collect(), 255.0),
-        DynamicImage::ImageLumaA8(b) => (
-            b.into_raw()
-                .as_chunks::<2>()
-                .0
-                .iter()
-                .map(|[l, _]| f32::from(*l))
-                .collect(),
-            255.0,
-        ),
-        DynamicImage::ImageLuma16(b) => {
-            (b.into_raw().into_iter().map(f32::from).collect(), 65535.0)
+    let u16_at = |b: &[u8], k: usize| -> f32 {
+        match b.get(2 * k..2 * k + 2) {
+            Some(&[lo, hi]) => f32::from(u16::from_ne_bytes([lo, hi])),
+            _ => 0.0,
         }
-        DynamicImage::ImageLumaA16(b) => (
-            b.into_raw()
+    };
+    let (data, max_level): (Vec<f32>, f32) = match color {
+        ColorType::L8 => (bytes.iter().map(|&l| f32::from(l)).collect(), 255.0),
+        ColorType::La8 => (
+            bytes
                 .as_chunks::<2>()
                 .0
                 .iter()
                 .map(|[l, _]| f32::from(*l))
                 .collect(),
+            255.0,
+        ),
+        ColorType::L16 => (
+            bytes
+                .as_chunks::<2>()
+                .0
+                .iter()
+                .map(|&l| f32::from(u16::from_ne_bytes(l)))
+                .collect(),
             65535.0,
         ),
-        DynamicImage::ImageRgb8(b) => (
-            b.into_raw()
+        ColorType::La16 => (
+            bytes
+                .as_chunks::<4>()
+                .0
+                .iter()
+                .map(|la| u16_at(la, 0))
+                .collect(),
+            65535.0,
+        ),
+        ColorType::Rgb8 => (
+            bytes
                 .as_chunks::<3>()
                 .0
                 .iter()
@@ -180,8 +214,8 @@ fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
                 .collect(),
             255.0,
         ),
-        DynamicImage::ImageRgba8(b) => (
-            b.into_raw()
+        ColorType::Rgba8 => (
+            bytes
                 .as_chunks::<4>()
                 .0
                 .iter()
@@ -189,28 +223,27 @@ fn to_gray(img: DynamicImage) -> std::result::Result<Gray, String> {
                 .collect(),
             255.0,
         ),
-        DynamicImage::ImageRgb16(b) => (
-            b.into_raw()
-                .as_chunks::<3>()
+        ColorType::Rgb16 => (
+            bytes
+                .as_chunks::<6>()
                 .0
                 .iter()
-                .map(|[r, g, b]| luma((*r).into(), (*g).into(), (*b).into()))
+                .map(|p| luma(u16_at(p, 0), u16_at(p, 1), u16_at(p, 2)))
                 .collect(),
             65535.0,
         ),
-        DynamicImage::ImageRgba16(b) => (
-            b.into_raw()
-                .as_chunks::<4>()
+        ColorType::Rgba16 => (
+            bytes
+                .as_chunks::<8>()
                 .0
                 .iter()
-                .map(|[r, g, b, _]| luma((*r).into(), (*g).into(), (*b).into()))
+                .map(|p| luma(u16_at(p, 0), u16_at(p, 1), u16_at(p, 2)))
                 .collect(),
             65535.0,
         ),
         other => {
             return Err(format!(
-                "unsupported pixel type {:?}: robocal-session/1 images are 8- or 16-bit grey or RGB",
-                other.color()
+                "unsupported pixel type {other:?}: robocal-session/1 images are 8- or 16-bit grey or RGB"
             ));
         }
     };
