@@ -30,8 +30,65 @@ pub fn order_statistic(v: &mut [f64], k: usize) -> Option<f64> {
     if n >= TAIL_MIN_LEN && beyond <= n / TAIL_FRACTION {
         return Some(tail_order_statistic(v, k));
     }
+    // Whole grey levels or their differences (a scan frame's noise): counted, not moved.
+    if n >= TAIL_MIN_LEN
+        && let Some(x) = counted_order_statistic(v, k)
+    {
+        return Some(x);
+    }
     let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
     Some(*x)
+}
+
+/// The `k`-th smallest of `v` by counting, when every value is a whole number from +0 to
+/// below 2¹⁶ and the counts are no more than the values: one pass checks that (stopping at the
+/// first block that fails), a second counts each value's occurrences, and the counts' running
+/// sum passes `k` at the answer. `None` where the values are not such numbers. A whole number
+/// of `f64` has one bit pattern (−0 is refused), so the result is the selection's to the bit.
+///
+/// A value `x` is read through `x + 2⁵²`, whose low mantissa bits are `x` itself when `x` is a
+/// whole number below 2⁵²: additions and bit operations that vectorise, where a float-to-integer
+/// conversion is a dozen instructions of range checks.
+fn counted_order_statistic(v: &[f64], k: usize) -> Option<f64> {
+    const BLOCK: usize = 1024;
+    const BINS: u64 = 1 << 16;
+    const SHIFT: f64 = 4_503_599_627_370_496.0; // 2⁵²
+    let shift_bits = SHIFT.to_bits();
+    // The bits of `x + 2⁵²` less those of 2⁵²: `x` for a whole number in [+0, 2⁵²); a
+    // negative number or −0 lands below 2⁵² (a smaller exponent) and a number beyond on a
+    // larger one, both far outside the bins; infinities and NaNs likewise.
+    let key = |x: f64| (x + SHIFT).to_bits().wrapping_sub(shift_bits);
+    // Every key or'ed together: no key beyond it, and below twice the largest.
+    let mut keys = 0u64;
+    for block in v.chunks(BLOCK) {
+        // Zero unless some value is not a whole number: `x + 2⁵² − 2⁵²` is `x` rounded to one.
+        let mut fraction = 0u64;
+        for &x in block {
+            fraction |= ((x + SHIFT) - SHIFT).to_bits() ^ x.to_bits();
+            keys |= key(x);
+        }
+        if fraction != 0 || keys >= BINS {
+            return None;
+        }
+    }
+    let bins = usize::try_from(keys).ok()? + 1;
+    if bins > v.len() {
+        return None;
+    }
+    let mut counts = vec![0u32; bins];
+    for &x in v {
+        if let Some(c) = usize::try_from(key(x)).ok().and_then(|i| counts.get_mut(i)) {
+            *c += 1;
+        }
+    }
+    let mut below = 0usize;
+    for (value, &c) in counts.iter().enumerate() {
+        below += c as usize;
+        if below > k {
+            return Some(value as f64);
+        }
+    }
+    None
 }
 
 /// [`order_statistic`] keeps the values beyond a percentile in a heap from this many values on…
@@ -187,6 +244,49 @@ mod tests {
         ] {
             let b = x.to_bits() as i64;
             assert_eq!(total_key(total_key(b)), b);
+        }
+    }
+
+    #[test]
+    fn counted_percentiles_are_the_selected_value() {
+        // Whole numbers (grey levels, their differences): counted, to the bit what a full
+        // selection gives; anything else (a fraction, −0, a NaN, a negative or too large a
+        // value, in the first block or the last) refused by the count and still selected.
+        let mut next = xorshift(11);
+        let n = 9_000;
+        let levels: Vec<f64> = (0..n).map(|_| (next() % 256) as f64).collect();
+        let few: Vec<f64> = (0..n).map(|_| (next() % 3) as f64).collect();
+        let wide: Vec<f64> = (0..n).map(|_| (next() % (n as u64 / 2)) as f64).collect();
+        for data in [&levels, &few, &wide] {
+            for k in [0, 200, n / 4, n / 2, n - 201, n - 1] {
+                let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
+                let got = counted_order_statistic(data, k).expect("whole numbers");
+                assert_eq!(got.to_bits(), want.to_bits(), "k {k}");
+                let got = order_statistic(&mut data.clone(), k).expect("k in range");
+                assert_eq!(got.to_bits(), want.to_bits(), "k {k}");
+            }
+        }
+        for bad in [
+            0.5,
+            -0.0,
+            f64::NAN,
+            -f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            -1.0,
+            65_536.0,
+            (n + 1) as f64,
+            4_503_599_627_370_497.0,
+            1e300,
+        ] {
+            for at in [3, n - 2] {
+                let mut data = levels.clone();
+                data[at] = bad;
+                assert_eq!(counted_order_statistic(&data, n / 2), None, "{bad} at {at}");
+                let want = *data.clone().select_nth_unstable_by(n / 2, f64::total_cmp).1;
+                let got = order_statistic(&mut data, n / 2).expect("k in range");
+                assert_eq!(got.to_bits(), want.to_bits(), "{bad} at {at}");
+            }
         }
     }
 
