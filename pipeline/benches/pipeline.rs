@@ -70,12 +70,14 @@ fn paper_session() -> &'static PathBuf {
 }
 
 fn images(session: &Session, paths: ImagePaths) -> Images {
-    Images {
+    // One reader: each stage benchmark decodes its own images.
+    Images::new(
         paths,
-        width: session.meta.width,
-        height: session.meta.height,
-        params: decode::Params::default(),
-    }
+        session.meta.width,
+        session.meta.height,
+        decode::Params::default(),
+        1,
+    )
 }
 
 fn decode_all(session: &Session, paths: &ImagePaths) -> Vec<Gray> {

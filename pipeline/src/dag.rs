@@ -53,6 +53,16 @@ pub struct Invalid {
 }
 
 impl Plan {
+    /// How many node inputs read an output of node `k` (tables are not counted: they read
+    /// session-level results, never a set of images).
+    pub fn readers(&self, k: usize) -> usize {
+        self.nodes
+            .iter()
+            .flat_map(|n| &n.inputs)
+            .filter(|s| matches!(s, Some(Source::Node { node, .. }) if *node == k))
+            .count()
+    }
+
     /// The name `node.port` of a source.
     pub fn name(&self, s: Source) -> String {
         match s {

@@ -7,7 +7,8 @@
 //! (with a scan).
 //!
 //! A view whose grid cannot be identified is left out with its reason; the session goes on
-//! without it. Images are decoded, used and dropped pose by pose.
+//! without it. Images are decoded, used and dropped pose by pose; each once (the board
+//! images' samples are kept from the circles to the stripe's ambient light).
 
 use nalgebra::Vector2;
 
@@ -121,17 +122,24 @@ impl Calibration {
 pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
     let meta = &session.meta;
     let source = Source::of(session);
-    let images = |paths: ImagePaths| Images {
-        paths,
-        width: meta.width,
-        height: meta.height,
-        params: params.decode.clone(),
+    let images = |paths: ImagePaths, readers: usize| {
+        Images::new(
+            paths,
+            meta.width,
+            meta.height,
+            params.decode.clone(),
+            readers,
+        )
     };
-    let board = images(source.board_images);
+    // The circles read the board images, and the stripe's ambient light reads them again.
+    let board = images(
+        source.board_images,
+        1 + usize::from(source.stripe_images.is_some()),
+    );
     let views = circles::detect_views(&board, &meta.target, &params.circles)?;
     let stripes = match source.stripe_images {
         Some(p) => Some(stripe::measure_images(
-            &images(p),
+            &images(p, 1),
             Some(&board),
             None,
             &params.stripe,
@@ -182,7 +190,7 @@ pub fn calibrate(session: &Session, params: &Params) -> Result<Calibration> {
         let r = &calibration.refined;
         if r.plane.is_some() && r.hand_eye.is_some() {
             let scan =
-                stripe::measure_images(&images(paths), None, Some(&calibration), &params.stripe)
+                stripe::measure_images(&images(paths, 1), None, Some(&calibration), &params.stripe)
                     .and_then(|c| cloud::points(&c, &calibration, robot, &params.cloud))
                     .and_then(|p| {
                         sphere_fit::scan(

@@ -760,7 +760,7 @@ pub fn detect_views(
         .items
         .par_iter()
         .map(|(index, path)| {
-            let img = crate::decode::decode(path, images.width, images.height, &images.params)?;
+            let img = images.read(*index, path)?;
             Ok((*index, detect(&img.image, target, params), img.warnings))
         })
         .collect::<crate::Result<_>>()?;

@@ -85,6 +85,66 @@ pub struct Params {
 /// image was a zeroed allocation of its whole size, 2% of a session's instructions), and
 /// converted from there to grey levels.
 pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<Decoded> {
+    read(path, width, height, params, |color, w, h, bytes| {
+        to_gray(color, w, h, bytes)
+    })
+    .map(|(image, warnings)| Decoded { image, warnings })
+}
+
+/// [`decode`], and the decoder's output as it came, for another reader of the same image
+/// ([`Samples::to_decoded`] gives it the same grey levels without reading the file again).
+pub fn decode_keeping(
+    path: &Path,
+    width: u32,
+    height: u32,
+    params: &Params,
+) -> Result<(Decoded, Samples)> {
+    let ((image, kept), warnings) = read(path, width, height, params, |color, w, h, bytes| {
+        let image = to_gray(color, w, h, bytes)?;
+        let kept = (color, w, h, bytes.to_vec());
+        Ok((image, kept))
+    })?;
+    let (color, w, h, bytes) = kept;
+    let samples = Samples {
+        color,
+        width: w,
+        height: h,
+        bytes,
+        warnings: warnings.clone(),
+    };
+    Ok((Decoded { image, warnings }, samples))
+}
+
+/// A decoder's output kept for a later reader: the samples as the file held them (8-bit grey:
+/// one byte a pixel, a quarter of the grey levels' size).
+#[derive(Debug, Clone)]
+pub struct Samples {
+    color: ColorType,
+    width: usize,
+    height: usize,
+    bytes: Vec<u8>,
+    warnings: Vec<String>,
+}
+
+impl Samples {
+    /// The image [`decode`] gave, again.
+    pub fn to_decoded(&self) -> std::result::Result<Decoded, String> {
+        Ok(Decoded {
+            image: to_gray(self.color, self.width, self.height, &self.bytes)?,
+            warnings: self.warnings.clone(),
+        })
+    }
+}
+
+/// Opens, checks and decodes one image; `convert` gets the decoder's output (color type,
+/// width, height, bytes). Returns what it made and the warnings.
+fn read<T>(
+    path: &Path,
+    width: u32,
+    height: u32,
+    params: &Params,
+    convert: impl FnOnce(ColorType, usize, usize, &[u8]) -> std::result::Result<T, String>,
+) -> Result<(T, Vec<String>)> {
     let fail = |message: String| Error::Decode {
         path: path.to_path_buf(),
         message,
@@ -142,18 +202,15 @@ pub fn decode(path: &Path, width: u32, height: u32, params: &Params) -> Result<D
         .ok()
         .filter(|&b| b as u64 <= max_alloc)
         .ok_or_else(|| fail("the decoded image would exceed the decode limit".into()))?;
-    let image = BYTES.with_borrow_mut(|buf| {
+    let made = BYTES.with_borrow_mut(|buf| {
         buf.resize(bytes, 0);
         let buf = buf.as_mut_slice();
         decoder
             .read_image(buf)
             .map_err(|e| format!("cannot decode: {e}"))?;
-        to_gray(color, w as usize, h as usize, buf)
+        convert(color, w as usize, h as usize, buf)
     });
-    Ok(Decoded {
-        image: image.map_err(fail)?,
-        warnings,
-    })
+    Ok((made.map_err(fail)?, warnings))
 }
 
 thread_local! {
@@ -297,12 +354,13 @@ fn node(
     let params: Params = crate::stage::params(params)?;
     let paths = inputs.get("path", crate::flow::Value::as_image_paths)?;
     Ok(vec![crate::flow::Value::Images(std::sync::Arc::new(
-        crate::flow::Images {
-            paths: paths.clone(),
-            width: ctx.session.meta.width,
-            height: ctx.session.meta.height,
+        crate::flow::Images::new(
+            paths.clone(),
+            ctx.session.meta.width,
+            ctx.session.meta.height,
             params,
-        },
+            ctx.readers,
+        ),
     ))])
 }
 

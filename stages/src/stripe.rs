@@ -702,7 +702,7 @@ pub fn measure_images(
         .items
         .par_iter()
         .map(|(index, path)| -> crate::Result<PerImage> {
-            let img = crate::decode::decode(path, stripe.width, stripe.height, &stripe.params)?;
+            let img = stripe.read(*index, path)?;
             let mut warnings = img.warnings;
             let centres = match board.map(|b| b.decode(*index)) {
                 Some(Some(b)) => {

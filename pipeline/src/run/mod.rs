@@ -518,9 +518,12 @@ fn execute(
 ) -> Vec<Vec<Option<Value>>> {
     let source = SessionSource::of(session).values();
     let mut values: Vec<Vec<Option<Value>>> = vec![Vec::new(); plan.nodes.len()];
-    let ctx = Ctx { session };
     for &k in &plan.order {
         let node = &plan.nodes[k];
+        let ctx = Ctx {
+            session,
+            readers: plan.readers(k),
+        };
         let inputs: Vec<Option<&Value>> = node
             .inputs
             .iter()
