@@ -79,17 +79,14 @@ trait Level:
 {
     const HALF: Self;
     const LOWEST: Self;
-    const ONE: Self;
 }
 impl Level for f32 {
     const HALF: Self = 0.5;
     const LOWEST: Self = f32::MIN;
-    const ONE: Self = 1.0;
 }
 impl Level for f64 {
     const HALF: Self = 0.5;
     const LOWEST: Self = f64::MIN;
-    const ONE: Self = 1.0;
 }
 
 /// A float image for the profiles.
@@ -245,8 +242,14 @@ fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
 /// a narrow stripe fully, a step (a circle's or the sphere's edge) by half its height at most,
 /// and broad shading hardly at all. The first maximum wins.
 ///
-/// One pass over lanes, each keeping its largest response and where it first had it, without
-/// a branch the compiler cannot vectorise; then the lanes' best, the earliest of equals.
+/// One pass over lanes keeps each lane's largest response (a lane-wise maximum, which
+/// vectorises); then the lanes that reached the line's maximum are walked alone, an eighth of
+/// the line each, for the first position that reaches it. Keeping each lane's position beside
+/// its maximum in the pass took three instructions a lane for every select on baseline x86-64
+/// (no blend before SSE4.1). The levels are finite (decoded grey levels, or the board's stripe less its
+/// ambient light), so the responses are ordered and the first position whose response is not
+/// below the maximum is the first maximum; its own response is returned (the sign of a zero
+/// included), as a scan that keeps the first of equals would.
 fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
     const LANES: usize = 8;
     let none = (0usize, f64::MIN);
@@ -256,48 +259,55 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
     }
     let (left, mid, right) = (&line[..n - 2 * w], &line[w..n - w], &line[2 * w..]);
     let response = |l: P, c: P, r: P| c - P::HALF * (l + r);
+    let chunks = || {
+        left.chunks_exact(LANES)
+            .zip(mid.chunks_exact(LANES))
+            .zip(right.chunks_exact(LANES))
+    };
+    let body = left.len() / LANES * LANES;
+    let tail = || {
+        left[body..]
+            .iter()
+            .zip(&mid[body..])
+            .zip(&right[body..])
+            .map(|((l, c), r)| response(*l, *c, *r))
+    };
     let mut best = [P::LOWEST; LANES];
-    // Chunk indices in the responses' own type, so that one comparison's mask selects both
-    // the response and its index and the selects vectorise together (integer indices of
-    // another width were selected lane by lane). Whole numbers are exact in f32 up to 2²⁴
-    // chunks, far beyond the longest line decode admits (MAX_SIDE_PX).
-    let mut at = [P::default(); LANES];
-    let mut chunk = P::default();
-    let (l8, c8, r8) = (
-        left.chunks_exact(LANES),
-        mid.chunks_exact(LANES),
-        right.chunks_exact(LANES),
-    );
-    let body = l8.len() * LANES;
-    let tail = l8
-        .remainder()
-        .iter()
-        .zip(c8.remainder())
-        .zip(r8.remainder())
-        .enumerate()
-        .map(|(k, ((l, c), r))| (response(*l, *c, *r).into(), body + k));
-    for ((l, c), r) in l8.zip(c8).zip(r8) {
+    for ((l, c), r) in chunks() {
         for i in 0..LANES {
             let v = response(l[i], c[i], r[i]);
-            let better = v > best[i];
-            best[i] = if better { v } else { best[i] };
-            at[i] = if better { chunk } else { at[i] };
+            best[i] = if v > best[i] { v } else { best[i] };
         }
-        chunk = chunk + P::ONE;
     }
-    let (v, k) = best
+    let top = best
         .into_iter()
-        .map(Into::into)
-        .zip((0..LANES).map(|i| at[i].into() as usize * LANES + i))
-        .chain(tail)
-        .fold((f64::MIN, usize::MAX), |(bv, bk), (v, k)| {
-            if v > bv || (v == bv && k < bk) {
-                (v, k)
-            } else {
-                (bv, bk)
-            }
-        });
-    if v > f64::MIN { (k + w, v) } else { none }
+        .chain(tail())
+        .fold(P::LOWEST, |a, v| if v > a { v } else { a });
+    let reaches = |v: P| !(v < top);
+    // The first maximum is in a lane that reached it: walk those lanes (one, but for ties)
+    // chunk by chunk, an eighth of the line each; the tail only when no lane did.
+    let mut first: Option<(usize, P)> = None;
+    for (i, _) in best.iter().enumerate().filter(|(_, b)| reaches(**b)) {
+        let hit = chunks()
+            .enumerate()
+            .map(|(chunk, ((l, c), r))| (chunk * LANES + i, response(l[i], c[i], r[i])))
+            .find(|&(_, v)| reaches(v));
+        if let Some((k, v)) = hit
+            && first.is_none_or(|(f, _)| k < f)
+        {
+            first = Some((k, v));
+        }
+    }
+    let first = first.or_else(|| {
+        tail()
+            .enumerate()
+            .map(|(k, v)| (body + k, v))
+            .find(|&(_, v)| reaches(v))
+    });
+    match first {
+        Some((k, v)) if v.into() > f64::MIN => (k + w, v.into()),
+        _ => none,
+    }
 }
 
 /// The plane's lines, each contiguous: the data itself along rows, its transpose along
