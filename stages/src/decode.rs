@@ -99,19 +99,18 @@ pub fn decode_keeping(
     height: u32,
     params: &Params,
 ) -> Result<(Decoded, Samples)> {
-    let ((image, kept), warnings) = read(path, width, height, params, |color, w, h, bytes| {
-        let image = to_gray(color, w, h, bytes)?;
-        let kept = (color, w, h, bytes.to_vec());
-        Ok((image, kept))
-    })?;
-    let (color, w, h, bytes) = kept;
-    let samples = Samples {
-        color,
-        width: w,
-        height: h,
-        bytes,
-        warnings: warnings.clone(),
-    };
+    let ((image, mut samples), warnings) =
+        read(path, width, height, params, |color, w, h, bytes| {
+            let samples = Samples {
+                color,
+                width: w,
+                height: h,
+                bytes: bytes.to_vec(),
+                warnings: Vec::new(),
+            };
+            Ok((to_gray(color, w, h, bytes)?, samples))
+        })?;
+    samples.warnings.clone_from(&warnings);
     Ok((Decoded { image, warnings }, samples))
 }
 

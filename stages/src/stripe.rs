@@ -243,13 +243,13 @@ fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
 /// and broad shading hardly at all. The first maximum wins.
 ///
 /// One pass over lanes keeps each lane's largest response (a lane-wise maximum, which
-/// vectorises); then the lanes that reached the line's maximum are walked alone, an eighth of
-/// the line each, for the first position that reaches it. Keeping each lane's position beside
-/// its maximum in the pass took three instructions a lane for every select on baseline x86-64
-/// (no blend before SSE4.1). The levels are finite (decoded grey levels, or the board's stripe less its
-/// ambient light), so the responses are ordered and the first position whose response is not
-/// below the maximum is the first maximum; its own response is returned (the sign of a zero
-/// included), as a scan that keeps the first of equals would.
+/// vectorises); then the lanes that reached the line's maximum are walked alone, up to their
+/// first position that reaches it (an eighth of the line at most). Keeping each lane's position
+/// beside its maximum in the pass took three instructions a lane for every select on baseline
+/// x86-64 (no blend before SSE4.1). The levels are finite (decoded grey levels, or the board's
+/// stripe less its ambient light), so the responses are ordered and the first position whose
+/// response is not below the maximum is the first maximum; its own response is returned (the
+/// sign of a zero included), as a scan that keeps the first of equals would.
 fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
     const LANES: usize = 8;
     let none = (0usize, f64::MIN);
@@ -285,7 +285,7 @@ fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
         .fold(P::LOWEST, |a, v| if v > a { v } else { a });
     let reaches = |v: P| !(v < top);
     // The first maximum is in a lane that reached it: walk those lanes (one, but for ties)
-    // chunk by chunk, an eighth of the line each; the tail only when no lane did.
+    // chunk by chunk; the tail only when no lane did.
     let mut first: Option<(usize, P)> = None;
     for (i, _) in best.iter().enumerate().filter(|(_, b)| reaches(**b)) {
         let hit = chunks()
