@@ -274,28 +274,55 @@ impl Batch {
         self.res.extend_from_slice(r);
     }
 
-    /// Adds the stack to `sums` and empties it. Only the upper triangle of `JᵀJ` is kept
-    /// (`upper[i·nf + j]` for i ≤ j); a slot repeated within `cols` meets itself there once.
+    /// Adds the stack to `sums` ([`Sums::add`]) and empties it.
     fn flush(&mut self, sums: &mut Sums) {
         let (k, n) = (self.cols.len(), self.res.len());
         if k > 0 && n > 0 {
-            let jt = DMatrixView::from_slice(&self.rows, k, n);
-            let j = DMatrixView::from_slice_with_strides(&self.rows, n, k, k, 1);
-            if self.prod.shape() != (k, k) {
-                self.prod = DMatrix::zeros(k, k);
-            }
-            self.prod.gemm(1.0, &jt, &j, 0.0);
-            let g = jt * DVectorView::from_slice(&self.res, n);
-            let nf = sums.nf;
-            for (a, &ia) in self.cols.iter().enumerate() {
-                sums.jtr[ia] += g[a];
-                for (c, &ic) in self.cols.iter().enumerate().skip(a) {
-                    sums.upper[ia.min(ic) * nf + ia.max(ic)] += self.prod[(a, c)];
-                }
+            match k {
+                1 => self.add_small::<1>(sums),
+                2 => self.add_small::<2>(sums),
+                3 => self.add_small::<3>(sums),
+                4 => self.add_small::<4>(sums),
+                5 => self.add_small::<5>(sums),
+                _ => self.add_product(sums),
             }
         }
         self.rows.clear();
         self.res.clear();
+    }
+
+    /// The stack's `JᵀJ` by nalgebra's `gemm` (matrixmultiply's kernels above 5 × 5).
+    fn add_product(&mut self, sums: &mut Sums) {
+        let (k, n) = (self.cols.len(), self.res.len());
+        let jt = DMatrixView::from_slice(&self.rows, k, n);
+        let j = DMatrixView::from_slice_with_strides(&self.rows, n, k, k, 1);
+        if self.prod.shape() != (k, k) {
+            self.prod = DMatrix::zeros(k, k);
+        }
+        self.prod.gemm(1.0, &jt, &j, 0.0);
+        let g = jt * DVectorView::from_slice(&self.res, n);
+        let prod = &self.prod;
+        sums.add(&self.cols, |a, c| prod[(a, c)], g.as_slice());
+    }
+
+    /// The stack's `JᵀJ` (upper triangle) and `Jᵀr` over `K ≤ 5` columns, summed row by row.
+    /// nalgebra's `gemm` of a product this small runs its own loop, one call per column of the
+    /// product and row of the stack (`axcpy` over `K` values): most of the sphere fit's
+    /// linearisation, one residual and four parameters a block. Its sums are formed in the same
+    /// order, residual by residual, from the same products, so the result is the same to the
+    /// bit (unit-tested against it).
+    fn add_small<const K: usize>(&self, sums: &mut Sums) {
+        let mut prod = [[0.0f64; K]; K];
+        let mut g = [0.0f64; K];
+        for (row, &r) in self.rows.chunks_exact(K).zip(&self.res) {
+            for a in 0..K {
+                g[a] += row[a] * r;
+                for c in a..K {
+                    prod[a][c] += row[a] * row[c];
+                }
+            }
+        }
+        sums.add(&self.cols, |a, c| prod[a][c], &g);
     }
 }
 
@@ -304,6 +331,21 @@ struct Sums {
     nf: usize,
     upper: Vec<f64>,
     jtr: DVector<f64>,
+}
+
+impl Sums {
+    /// Adds a batch's `JᵀJ` (`prod(a, c)` for columns a ≤ c) and `Jᵀr` (`g`) over its free
+    /// slots `cols`. Only the upper triangle of `JᵀJ` is kept (`upper[i·nf + j]` for i ≤ j); a
+    /// slot repeated within `cols` meets itself there once.
+    fn add(&mut self, cols: &[usize], prod: impl Fn(usize, usize) -> f64, g: &[f64]) {
+        let nf = self.nf;
+        for (a, &ia) in cols.iter().enumerate() {
+            self.jtr[ia] += g[a];
+            for (c, &ic) in cols.iter().enumerate().skip(a) {
+                self.upper[ia.min(ic) * nf + ia.max(ic)] += prod(a, c);
+            }
+        }
+    }
 }
 
 /// How far a problem's exact Jacobian ([`Residuals::eval_jacobian`]) is from central
@@ -668,5 +710,55 @@ mod tests {
             assert!((a - b).abs() <= 1e-12 * scale, "Jᵀr entry {i}: {a} vs {b}");
         }
         assert!(sums.upper.iter().any(|v| *v != 0.0));
+    }
+
+    #[test]
+    fn small_batches_equal_the_product_to_the_bit() {
+        // For 1 to 5 columns the row-by-row sums must be nalgebra's gemm to the bit, not to
+        // rounding: the solvers' results (the calibrations' JSON) are compared byte for byte
+        // across such changes. Values of mixed sign over twelve decades, so that any other
+        // summation order would round differently somewhere.
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            (u * 2.0 - 1.0) * 10f64.powi((state % 13) as i32 - 6)
+        };
+        for k in 1..=5 {
+            for n in [1, 2, 7, 255, 256] {
+                let cols: Vec<usize> = (0..k).map(|a| (3 * a + 1) % 7).collect();
+                let mut batch = Batch {
+                    cols: cols.clone(),
+                    rows: (0..n * k).map(|_| next()).collect(),
+                    res: (0..n).map(|_| next()).collect(),
+                    prod: DMatrix::zeros(0, 0),
+                };
+                let fresh = || Sums {
+                    nf: 7,
+                    upper: vec![0.0; 49],
+                    jtr: DVector::zeros(7),
+                };
+                let (mut by_rows, mut by_product) = (fresh(), fresh());
+                match k {
+                    1 => batch.add_small::<1>(&mut by_rows),
+                    2 => batch.add_small::<2>(&mut by_rows),
+                    3 => batch.add_small::<3>(&mut by_rows),
+                    4 => batch.add_small::<4>(&mut by_rows),
+                    _ => batch.add_small::<5>(&mut by_rows),
+                }
+                batch.add_product(&mut by_product);
+                let bits = |s: &Sums| -> Vec<u64> {
+                    s.upper
+                        .iter()
+                        .chain(s.jtr.iter())
+                        .map(|v| v.to_bits())
+                        .collect()
+                };
+                assert_eq!(bits(&by_rows), bits(&by_product), "{k} columns, {n} rows");
+                assert!(by_rows.upper.iter().any(|v| *v != 0.0));
+            }
+        }
     }
 }
