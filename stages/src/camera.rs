@@ -197,6 +197,43 @@ pub fn project_with_jacobian(c: &[f64; 8], p_c: &Vector3<f64>) -> Option<Project
     Some((q, dc, dp))
 }
 
+/// The derivatives by the camera parameters `c` (as in [`normalised_to_pixel`]) of the
+/// undistortion's implicit equation at pixel `q` and its solution `n`:
+/// `e(c) = distort(n; k) − ((q − (u0, v0)) / (fu, fv))`, rows x and y. A solver takes the
+/// ray's derivatives from them, `∂n/∂c = −(∂distort/∂n)⁻¹ · ∂e/∂c`, instead of carrying the
+/// camera's dual numbers through the distortion at constant `n`. The arithmetic is the dual
+/// numbers' own, term by term (unit-tested to the bit).
+pub fn undistortion_jacobian(c: &[f64; 8], q: Vector2<f64>, n: Vector2<f64>) -> [[f64; 8]; 2] {
+    let (x, y) = (n.x, n.y);
+    let r2 = x * x + y * y;
+    let (r4, xy2) = (r2 * r2, 2.0 * x * y);
+    // (q − u0)/fu by the quotient rule: ∂/∂fu = −(value/fu), ∂/∂u0 = −1/fu; e subtracts it.
+    let (inv_u, inv_v) = (1.0 / c[0], 1.0 / c[1]);
+    let (xd, yd) = ((q.x - c[2]) * inv_u, (q.y - c[3]) * inv_v);
+    [
+        [
+            xd * inv_u,
+            0.0,
+            inv_u,
+            0.0,
+            x * r2,
+            x * r4,
+            xy2,
+            r2 + 2.0 * x * x,
+        ],
+        [
+            0.0,
+            yd * inv_v,
+            0.0,
+            inv_v,
+            y * r2,
+            y * r4,
+            r2 + 2.0 * y * y,
+            xy2,
+        ],
+    ]
+}
+
 impl Camera {
     /// Pixel of a point in the camera frame, or `None` behind the camera (z ≤ 0).
     pub fn project(&self, p_c: &Point3<f64>) -> Option<Vector2<f64>> {
@@ -253,16 +290,23 @@ mod tests {
         }
     }
 
+    /// Parameters as [`normalised_to_pixel`] takes them: the paper's camera, and a strongly
+    /// distorted one.
+    fn paper_and_strong() -> [[f64; 8]; 2] {
+        let (k, d) = (paper().intrinsics, paper().distortion);
+        [
+            [k.fu, k.fv, k.u0, k.v0, d.k1, d.k2, d.p1, d.p2],
+            [900.0, 880.0, 330.0, 250.0, -0.35, 0.12, -2e-3, 1.5e-3],
+        ]
+    }
+
     #[test]
     fn closed_form_projection_derivatives_are_the_dual_numbers() {
         // Value and all eleven derivatives against dual numbers through `project`, for the
         // paper's camera and a strongly distorted one, at points across the field of view:
         // to 1e-12 of each row's largest derivative (the same arithmetic in another order).
         use crate::solve::dual::Dual;
-        let strong = [900.0, 880.0, 330.0, 250.0, -0.35, 0.12, -2e-3, 1.5e-3];
-        let paper = paper();
-        let (k, d) = (paper.intrinsics, paper.distortion);
-        let paper = [k.fu, k.fv, k.u0, k.v0, d.k1, d.k2, d.p1, d.p2];
+        let [paper, strong] = paper_and_strong();
         for c in [paper, strong] {
             for p in [
                 Vector3::new(0.0, 0.0, 300.0),
@@ -293,6 +337,40 @@ mod tests {
             }
         }
         assert!(project_with_jacobian(&paper, &Vector3::new(1.0, 1.0, 0.0)).is_none());
+    }
+
+    #[test]
+    fn undistortion_derivatives_are_the_dual_numbers_to_the_bit() {
+        // `undistortion_jacobian` against the equation formed on dual numbers (the camera's
+        // eight seeded, n held), for two cameras at pixels across the image: equal to the bit,
+        // because `joint_refine`'s results are compared byte for byte across this change.
+        use crate::solve::dual::Dual;
+        let [paper, strong] = paper_and_strong();
+        for c in [paper, strong] {
+            for (q, n) in [
+                (Vector2::new(12.5, 7.25), Vector2::new(-0.27, -0.2)),
+                (Vector2::new(346.0, 262.5), Vector2::new(1e-4, -3e-5)),
+                (Vector2::new(700.0, 480.0), Vector2::new(0.29, 0.17)),
+                (Vector2::new(40.0, 470.0), Vector2::new(-0.25, 0.16)),
+            ] {
+                let got = undistortion_jacobian(&c, q, n);
+                let cd: [Dual<8>; 8] = std::array::from_fn(|i| Dual::var(c[i], i));
+                let x_d = [
+                    (Dual::c(q.x) - cd[2]) / cd[0],
+                    (Dual::c(q.y) - cd[3]) / cd[1],
+                ];
+                let dist = distort([cd[4], cd[5], cd[6], cd[7]], [Dual::c(n.x), Dual::c(n.y)]);
+                for i in 0..2 {
+                    let want = (dist[i] - x_d[i]).d;
+                    assert!(
+                        got[i].iter().zip(&want).all(|(a, b)| a == b),
+                        "row {i}: {:?} vs {want:?}",
+                        got[i]
+                    );
+                    assert!(got[i].iter().filter(|v| **v != 0.0).count() >= 6);
+                }
+            }
+        }
     }
 
     #[test]

@@ -729,22 +729,22 @@ impl Residuals for Problem<'_> {
                 });
                 let value = nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
                     // The ray's derivative by the camera, from the undistortion's implicit
-                    // equation distort(n; k) = ((q − c)/f): one Newton step in dual numbers
-                    // from the solution (its value stays the solution).
+                    // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
+                    // (its value stays the solution), the equation's derivatives in closed
+                    // form; they are the camera's slots alone.
                     let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
-                    let x_d = [
-                        (D::c(q.x) - cam_d[2]) / cam_d[0],
-                        (D::c(q.y) - cam_d[3]) / cam_d[1],
-                    ];
-                    let dist = camera::distort(
-                        [cam_d[4], cam_d[5], cam_d[6], cam_d[7]],
-                        [D::c(nrm.x), D::c(nrm.y)],
-                    );
-                    let res = [dist[0] - x_d[0], dist[1] - x_d[1]];
+                    let de = camera::undistortion_jacobian(&key, q, nrm);
+                    let slot = |row: usize, s: usize| {
+                        if (SEED_CAM..SEED_CAM + CAMERA_LEN).contains(&s) {
+                            de[row][s - SEED_CAM]
+                        } else {
+                            0.0
+                        }
+                    };
                     let ray_xy: [D; 2] = std::array::from_fn(|i| D {
                         v: nrm[i],
                         d: std::array::from_fn(|s| {
-                            -(j_inv[(i, 0)] * res[0].d[s] + j_inv[(i, 1)] * res[1].d[s])
+                            -(j_inv[(i, 0)] * slot(0, s) + j_inv[(i, 1)] * slot(1, s))
                         }),
                     });
                     let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
