@@ -588,6 +588,43 @@ fn stripe_residual_on<T: Real>(
     q: Vector2<f64>,
     ray: [T; 3],
 ) -> Option<T> {
+    stripe_residual_with(line, q, ray, |p| camera::project(cam, p))
+}
+
+/// [`stripe_residual_on`] on dual numbers whose camera slots are the camera's parameters `c`
+/// (seeded at [`SEED_CAM`]): the two projections' derivatives in closed form
+/// ([`camera::project_with_jacobian`]) chained to the point's, where [`camera::project`] on
+/// dual numbers carries every slot through the distortion. The same derivatives in another
+/// order (unit-tested against the dual numbers).
+fn stripe_residual_dual(
+    c: &[f64; CAMERA_LEN],
+    line: &StripeLine<D>,
+    q: Vector2<f64>,
+    ray: [D; 3],
+) -> Option<D> {
+    stripe_residual_with(line, q, ray, |p| {
+        let (v, dc, dp) = camera::project_with_jacobian(c, &Vector3::new(p[0].v, p[1].v, p[2].v))?;
+        Some(std::array::from_fn(|i| D {
+            v: v[i],
+            d: std::array::from_fn(|s| {
+                let by_cam = if (SEED_CAM..SEED_CAM + CAMERA_LEN).contains(&s) {
+                    dc[i][s - SEED_CAM]
+                } else {
+                    0.0
+                };
+                by_cam + dp[i][0] * p[0].d[s] + dp[i][1] * p[1].d[s] + dp[i][2] * p[2].d[s]
+            }),
+        }))
+    })
+}
+
+/// The stripe residual's geometry, with the camera's projection `project` (`None` behind it).
+fn stripe_residual_with<T: Real>(
+    line: &StripeLine<T>,
+    q: Vector2<f64>,
+    ray: [T; 3],
+    project: impl Fn([T; 3]) -> Option<[T; 2]>,
+) -> Option<T> {
     let StripeLine {
         m,
         m_dot_t,
@@ -602,8 +639,8 @@ fn stripe_residual_on<T: Real>(
     // The foot of p on the laser–board line, along the board's direction g across the line.
     let k = -(v3::dot(normal, p) + d_mm) / normal_dot_g;
     let f = v3::add(p, v3::scale(g, k));
-    let qf = camera::project(cam, f)?;
-    let qg = camera::project(cam, v3::add(f, v3::scale(g, T::c(1e-3))))?;
+    let qf = project(f)?;
+    let qg = project(v3::add(f, v3::scale(g, T::c(1e-3))))?;
     let dir = [qg[0] - qf[0], qg[1] - qf[1]];
     let len = (dir[0] * dir[0] + dir[1] * dir[1]).sqrt();
     Some(((T::c(q.x) - qf[0]) * dir[0] + (T::c(q.y) - qf[1]) * dir[1]) / len)
@@ -678,7 +715,6 @@ impl Residuals for Problem<'_> {
     fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
         let (v, k, kind) = self.blocks[b];
         let cam = camera_from(&x[..CAMERA_LEN]);
-        let cam_d: [D; CAMERA_LEN] = std::array::from_fn(|i| D::var(x[i], SEED_CAM + i));
         let omega: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_OMEGA + i));
         let tau: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_TAU + i));
         // A point (or direction, without τ) of the camera frame under the perturbation δ.
@@ -758,7 +794,7 @@ impl Residuals for Problem<'_> {
                         let t = moved(&pose.translation.vector, true);
                         StripeLine::new(m, t, normal, d_mm)
                     })?;
-                    stripe_residual_on(&cam_d, &line, q, ray)
+                    stripe_residual_dual(&key, &line, q, ray)
                 });
                 (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
             }
@@ -1590,4 +1626,73 @@ pub fn calibration(
         stripes,
         robot,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn closed_form_stripe_projections_are_the_dual_numbers() {
+        // The stripe residual with its two projections in closed form against the same
+        // residual on dual numbers through `camera::project`, every slot seeded (the camera's
+        // eight, the line's from the pose and plane slots, the ray's from the camera's):
+        // value and derivatives to 1e-9 of the largest. The same arithmetic in another
+        // order, but the residual's direction is the difference of two projections 1e-3 mm
+        // apart: rounding of ~1e-16 in pixels of ~1e3 grows to ~1e-10 there. A wrong chain is
+        // off by O(1).
+        let c = [1271.65, 1322.52, 346.14, 262.6, -0.35, 0.12, -2e-3, 1.5e-3];
+        let cam_d: [D; CAMERA_LEN] = std::array::from_fn(|i| D::var(c[i], SEED_CAM + i));
+        let var3 = |v: [f64; 3], seed: usize| -> [D; 3] {
+            std::array::from_fn(|i| D::var(v[i], seed + i))
+        };
+        // The board tilted 20° about x and 6° about y, 300 mm ahead; the laser plane
+        // crossing it.
+        let (sin, cos) = 20f64.to_radians().sin_cos();
+        let (sin_y, cos_y) = 6f64.to_radians().sin_cos();
+        let m = var3([sin_y * cos, -sin, cos_y * cos], SEED_OMEGA);
+        let t = var3([5.0, -3.0, 300.0], SEED_TAU);
+        let normal = v3::normalize([
+            D::var(0.94, SEED_PLANE),
+            D::var(0.05, SEED_PLANE + 1),
+            D::c(-0.34),
+        ]);
+        let line = StripeLine::new(m, t, normal, D::var(12.0, SEED_PLANE + 2)).expect("a line");
+        let mut checked = 0;
+        for (qx, qy) in [
+            (120.0, 80.0),
+            (346.0, 262.0),
+            (610.0, 420.0),
+            (400.0, 100.0),
+        ] {
+            let q = Vector2::new(qx, qy);
+            // A ray near the pixel's with a derivative in every camera slot.
+            let ray: [D; 3] = [
+                (D::c(q.x + 3.0) - cam_d[2]) / cam_d[0] * (D::c(1.0) + cam_d[4] * D::c(0.1)),
+                (D::c(q.y - 2.0) - cam_d[3]) / cam_d[1] + cam_d[5] * cam_d[6] + cam_d[7],
+                D::c(1.0),
+            ];
+            let want = stripe_residual_on(&cam_d, &line, q, ray).expect("in front");
+            let got = stripe_residual_dual(&c, &line, q, ray).expect("in front");
+            let scale = want.d.iter().fold(want.v.abs(), |m, v| m.max(v.abs()));
+            assert!(
+                (got.v - want.v).abs() <= 1e-9 * scale,
+                "value {} vs {}",
+                got.v,
+                want.v
+            );
+            for (s, (a, b)) in got.d.iter().zip(&want.d).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-9 * scale,
+                    "pixel {q:?}, slot {s}: {a} vs {b}"
+                );
+            }
+            assert!(
+                want.d.iter().all(|d| *d != 0.0),
+                "every slot moves the residual"
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, 4);
+    }
 }
