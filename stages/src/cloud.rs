@@ -241,6 +241,15 @@ impl RayBase {
     }
 }
 
+/// Whether two poses are the same values, bit for bit.
+fn same_pose(a: &Iso3, b: &Iso3) -> bool {
+    let bits = |p: &Iso3| {
+        let (q, t) = (p.rotation.coords, p.translation.vector);
+        [q.x, q.y, q.z, q.w, t.x, t.y, t.z].map(f64::to_bits)
+    };
+    bits(a) == bits(b)
+}
+
 /// The base-frame points of `obs` for calibration θ around X = `hand_eye` and the normal of
 /// `normal` (NaN where a ray misses the plane). With `base` (of the same `obs`), rays at its
 /// camera are taken from it, and others are undistorted starting from it.
@@ -260,6 +269,9 @@ pub fn points_at(
     let n = normal.normal(Vector2::new(theta[14], theta[15]));
     let same_camera = base.is_some_and(|b| b.camera[..] == theta[..8]);
     let nan = Point3::new(f64::NAN, f64::NAN, f64::NAN);
+    // A scan frame's points share its flange pose: `pose · X` once per frame, not per point
+    // (the same product of the same values, so the same points to the bit).
+    let mut frame: Option<(&Iso3, Iso3)> = None;
     obs.iter()
         .enumerate()
         .map(|(k, o)| {
@@ -275,7 +287,17 @@ pub fn points_at(
             };
             let ray = nrm.map(|m| Vector3::new(m.x, m.y, 1.0));
             match ray.and_then(|r| crate::laser_plane::intersect_ray(&n, theta[16], &r)) {
-                Some(p) => o.pose_base_flange * x * p,
+                Some(p) => {
+                    let base_cam = match frame {
+                        Some((pose, t)) if same_pose(pose, &o.pose_base_flange) => t,
+                        _ => {
+                            let t = o.pose_base_flange * x;
+                            frame = Some((&o.pose_base_flange, t));
+                            t
+                        }
+                    };
+                    base_cam * p
+                }
                 None => nan,
             }
         })
