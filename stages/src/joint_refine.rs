@@ -15,11 +15,15 @@
 //! the stage-wise start's), the centroid bias re-predicted, and the problem solved again until
 //! both settle; the covariance is `(JᵀWJ)⁻¹` at the final weights.
 //!
-//! The Jacobian is exact: each block's residual is evaluated once on dual numbers
-//! ([`crate::solve::dual`]) seeded by the camera, a perturbation of the view's pose and the
-//! plane, and the chain rule takes the pose's part to X, Z and θ0 (or the view's own pose)
-//! through each view's derivative of `A_v`, computed once per linearisation. The model code is
-//! the same code that evaluates the residuals (`stripe_residual_model`, [`camera::project`]).
+//! The Jacobian is exact: each block's residual is evaluated once with its derivatives by the
+//! camera, a perturbation of the view's pose and the plane, and the chain rule takes the pose's
+//! part to X, Z and θ0 (or the view's own pose) through each view's derivative of `A_v`,
+//! computed once per linearisation. The projections' derivatives are in closed form
+//! ([`camera::project_with_jacobian`], and [`camera::undistortion_jacobian`] for a stripe
+//! pixel's ray); the stripe's board–laser geometry runs on dual numbers
+//! ([`crate::solve::dual`]) through the same code that evaluates the residual
+//! (`stripe_residual_with`). Unit tests hold the closed forms to the dual numbers through
+//! [`camera::project`].
 //!
 //! With `kinematics: theta0` and the encoder readings of a joint-column session, the robot's
 //! poses are no longer taken as given: `T_i = FK(encoder_i; θ0 + c)` with six unknown
