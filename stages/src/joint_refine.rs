@@ -611,15 +611,23 @@ fn stripe_residual_dual(
         Some(std::array::from_fn(|i| D {
             v: v[i],
             d: std::array::from_fn(|s| {
-                let by_cam = if (SEED_CAM..SEED_CAM + CAMERA_LEN).contains(&s) {
-                    dc[i][s - SEED_CAM]
-                } else {
-                    0.0
-                };
-                by_cam + dp[i][0] * p[0].d[s] + dp[i][1] * p[1].d[s] + dp[i][2] * p[2].d[s]
+                camera_slot(&dc[i], s)
+                    + dp[i][0] * p[0].d[s]
+                    + dp[i][1] * p[1].d[s]
+                    + dp[i][2] * p[2].d[s]
             }),
         }))
     })
+}
+
+/// A derivative by the camera's parameters (`by_camera`, in [`camera_params`] order) at dual slot
+/// `s`: 0 outside the camera's slots.
+fn camera_slot(by_camera: &[f64; CAMERA_LEN], s: usize) -> f64 {
+    if (SEED_CAM..SEED_CAM + CAMERA_LEN).contains(&s) {
+        by_camera[s - SEED_CAM]
+    } else {
+        0.0
+    }
 }
 
 /// The stripe residual's geometry, with the camera's projection `project` (`None` behind it).
@@ -774,17 +782,11 @@ impl Residuals for Problem<'_> {
                     // form; they are the camera's slots alone.
                     let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
                     let de = camera::undistortion_jacobian(&key, q, nrm);
-                    let slot = |row: usize, s: usize| {
-                        if (SEED_CAM..SEED_CAM + CAMERA_LEN).contains(&s) {
-                            de[row][s - SEED_CAM]
-                        } else {
-                            0.0
-                        }
-                    };
                     let ray_xy: [D; 2] = std::array::from_fn(|i| D {
                         v: nrm[i],
                         d: std::array::from_fn(|s| {
-                            -(j_inv[(i, 0)] * slot(0, s) + j_inv[(i, 1)] * slot(1, s))
+                            -(j_inv[(i, 0)] * camera_slot(&de[0], s)
+                                + j_inv[(i, 1)] * camera_slot(&de[1], s))
                         }),
                     });
                     let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
