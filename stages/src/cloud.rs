@@ -243,11 +243,11 @@ impl RayBase {
 
 /// Whether two poses are the same values, bit for bit.
 fn same_pose(a: &Iso3, b: &Iso3) -> bool {
-    let bits = |p: &Iso3| {
+    let values = |p: &Iso3| {
         let (q, t) = (p.rotation.coords, p.translation.vector);
-        [q.x, q.y, q.z, q.w, t.x, t.y, t.z].map(f64::to_bits)
+        [q.x, q.y, q.z, q.w, t.x, t.y, t.z]
     };
-    bits(a) == bits(b)
+    crate::solve::same_bits(&values(a), &values(b))
 }
 
 /// The base-frame points of `obs` for calibration θ around X = `hand_eye` and the normal of

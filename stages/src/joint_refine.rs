@@ -45,13 +45,13 @@ use crate::centroid_bias;
 use crate::extrinsics::ViewObs;
 use crate::geometry::Iso3;
 use crate::kinematics::DhChain;
-use crate::solve::Memo2;
 use crate::solve::dual::{Dual, Real, v3};
 use crate::solve::lm::{self, Residuals};
 use crate::solve::params::{
     CAMERA_LEN, DistortionModel, NormalParam, POSE_LEN, PoseParam, camera_fixed, camera_from,
     camera_params,
 };
+use crate::solve::{Memo2, same_bits};
 use crate::{Error, Result};
 
 /// Parameters of `joint_refine`.
@@ -836,11 +836,6 @@ impl Residuals for Problem<'_> {
         });
         true
     }
-}
-
-/// Whether two parameter keys are the same values, bit for bit (a memo's test).
-fn same_bits(a: &[f64], b: &[f64]) -> bool {
-    a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
 }
 
 fn degenerate(stage: &'static str, reason: impl Into<String>) -> Error {

@@ -164,6 +164,12 @@ impl<K: Copy + PartialEq, V: Copy> Memo2<K, V> {
     }
 }
 
+/// Whether two runs of values are the same values, bit for bit (a memo's or a cache's test:
+/// `==` would take −0 for 0 and refuse NaN).
+pub(crate) fn same_bits(a: &[f64], b: &[f64]) -> bool {
+    a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
+}
+
 /// A small deterministic generator for tests (xorshift64): the next value on each call.
 #[cfg(test)]
 pub(crate) fn xorshift(seed: u64) -> impl FnMut() -> u64 {
