@@ -219,11 +219,9 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
         let kept = scan.kept_observations(&r.hand_eye.unwrap_or_else(Iso3::identity));
         let np = NormalParam::new(nt);
         let theta0 = cloud::theta(&cam_true, dt);
-        let points_at = |th: &[f64]| cloud::points_at(&kept, &x_true, &np, th, None);
-        let steps = cloud::THETA_STEPS;
         let c_true = Point3::from(st.center_base_mm);
         let r_true = st.diameter_mm / 2.0;
-        let p_true = points_at(&theta0);
+        let p_true = cloud::points_at(&kept, &x_true, &np, &theta0);
         let radial: Vec<f64> = p_true
             .iter()
             .map(|p| (p - c_true).norm() - r_true)
@@ -231,7 +229,9 @@ pub fn score(cal: &Calibration, truth: &Truth) -> Result<Score, String> {
         let sigma_r =
             (radial.iter().map(|v| v * v).sum::<f64>() / radial.len().max(1) as f64).sqrt();
         scan_noise_mm = Some(sigma_r);
-        if let Some((g, jtj_inv)) = sphere_fit::sensitivity(&points_at, &theta0, &steps, &c_true) {
+        let model = cloud::PointModel::new(&x_true, &np, &theta0);
+        if let Some((g, jtj_inv)) = model.and_then(|m| sphere_fit::sensitivity(&m, &kept, &c_true))
+        {
             let sigma = cloud::theta_covariance(&bound.full_cov, xi, pi);
             let cov = &g * sigma * g.transpose() + jtj_inv * (sigma_r * sigma_r);
             let c = s.center_mm;

@@ -189,12 +189,6 @@ pub struct Observed {
 /// tilts, radians; d, mm).
 pub const THETA_LEN: usize = 17;
 
-/// Finite-difference steps for θ.
-pub const THETA_STEPS: [f64; THETA_LEN] = [
-    1e-4, 1e-4, 1e-4, 1e-4, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-7, 1e-5, 1e-5, 1e-5, 1e-7, 1e-7,
-    1e-5,
-];
-
 /// The covariance of θ out of a joint covariance whose camera block starts at 0, X at
 /// `x_index` and the plane `[a, b, d]` at `plane_index`.
 pub fn theta_covariance(
@@ -218,47 +212,14 @@ pub fn theta(camera: &Camera, d_mm: f64) -> [f64; THETA_LEN] {
     t
 }
 
-/// The observations' pixels undistorted at the camera of θ (`None` where that fails): what
-/// [`points_at`] starts from when θ's camera is near, and uses as is when it is the same.
-#[derive(Debug, Clone)]
-pub struct RayBase {
-    pub camera: [f64; 8],
-    pub normalised: Vec<Option<Vector2<f64>>>,
-}
-
-impl RayBase {
-    pub fn new(obs: &[Observed], theta: &[f64]) -> Self {
-        let cam = crate::solve::params::camera_from(&theta[..8]);
-        let mut camera = [0.0; 8];
-        camera.copy_from_slice(&theta[..8]);
-        Self {
-            camera,
-            normalised: obs
-                .iter()
-                .map(|o| cam.pixel_to_normalised(o.pixel).ok())
-                .collect(),
-        }
-    }
-}
-
-/// Whether two poses are the same values, bit for bit.
-fn same_pose(a: &Iso3, b: &Iso3) -> bool {
-    let values = |p: &Iso3| {
-        let (q, t) = (p.rotation.coords, p.translation.vector);
-        [q.x, q.y, q.z, q.w, t.x, t.y, t.z]
-    };
-    crate::solve::same_bits(&values(a), &values(b))
-}
-
 /// The base-frame points of `obs` for calibration θ around X = `hand_eye` and the normal of
-/// `normal` (NaN where a ray misses the plane). With `base` (of the same `obs`), rays at its
-/// camera are taken from it, and others are undistorted starting from it.
+/// `normal` (NaN where a ray misses the plane or a pixel cannot be undistorted): the model
+/// whose derivatives [`PointModel::point_jacobian`] gives in closed form.
 pub fn points_at(
     obs: &[Observed],
     hand_eye: &Iso3,
     normal: &crate::solve::params::NormalParam,
     theta: &[f64],
-    base: Option<&RayBase>,
 ) -> Vec<Point3<f64>> {
     let cam = crate::solve::params::camera_from(&theta[..8]);
     let x = Iso3::from_parts(
@@ -267,39 +228,225 @@ pub fn points_at(
             * hand_eye.rotation,
     );
     let n = normal.normal(Vector2::new(theta[14], theta[15]));
-    let same_camera = base.is_some_and(|b| b.camera[..] == theta[..8]);
     let nan = Point3::new(f64::NAN, f64::NAN, f64::NAN);
-    // A scan frame's points share its flange pose: `pose · X` once per frame, not per point
-    // (the same product of the same values, so the same points to the bit).
-    let mut frame: Option<(&Iso3, Iso3)> = None;
     obs.iter()
-        .enumerate()
-        .map(|(k, o)| {
-            let start = base.and_then(|b| b.normalised.get(k).copied().flatten());
-            let nrm = match start {
-                Some(s) if same_camera => Some(s),
-                Some(s) => {
-                    let d = cam.pixel_to_distorted(o.pixel);
-                    cam.distortion.undistort_from(d, s).ok()
-                }
-                None if base.is_some() => None,
-                None => cam.pixel_to_normalised(o.pixel).ok(),
-            };
-            let ray = nrm.map(|m| Vector3::new(m.x, m.y, 1.0));
-            match ray.and_then(|r| crate::laser_plane::intersect_ray(&n, theta[16], &r)) {
-                Some(p) => {
-                    let base_cam = match frame {
-                        Some((pose, t)) if same_pose(pose, &o.pose_base_flange) => t,
-                        _ => {
-                            let t = o.pose_base_flange * x;
-                            frame = Some((&o.pose_base_flange, t));
-                            t
-                        }
-                    };
-                    base_cam * p
-                }
-                None => nan,
-            }
+        .map(|o| {
+            let ray = cam.pixel_to_normalised(o.pixel).ok()?;
+            let p =
+                crate::laser_plane::intersect_ray(&n, theta[16], &Vector3::new(ray.x, ray.y, 1.0))?;
+            Some(o.pose_base_flange * x * p)
         })
+        .map(|p| p.unwrap_or(nan))
         .collect()
+}
+
+/// [`points_at`] at a calibration θ (X's and the normal's perturbations zero), with each
+/// point's derivatives by θ there in closed form, where 34 more clouds (central differences)
+/// had cost a third of the sphere stage.
+///
+/// With `p_c = s·r`, `r = (x_n, y_n, 1)`, `s = −d/(n·r)` (the laser plane `n·p + d = 0`) and
+/// `p_b = T·(R_δ·R_X·p_c + t_X + δt)`, `R_δ = exp([ω]×)`:
+/// - camera `c`: `∂p_c/∂r = s·(I − r·nᵀ/(n·r))`, and `∂(x_n, y_n)/∂c = −(∂distort/∂n)⁻¹·∂e/∂c`
+///   from [`crate::camera::undistortion_jacobian`];
+/// - X: `∂p_b/∂ω = −R_T·[R_X·p_c]×` at ω = 0, `∂p_b/∂δt = R_T`;
+/// - plane: `∂p_c/∂n = −s·r·rᵀ/(n·r)` along `∂n/∂(a, b)`, `∂p_c/∂d = −r/(n·r)`.
+pub struct PointModel {
+    camera: crate::camera::Camera,
+    c: [f64; 8],
+    x: Iso3,
+    n: Vector3<f64>,
+    d_mm: f64,
+    /// `∂n/∂a`, `∂n/∂b` at a = b = 0.
+    dn: [Vector3<f64>; 2],
+}
+
+impl PointModel {
+    /// The model at θ; `None` unless X's and the normal's perturbations (θ[8..16]) are zero.
+    pub fn new(
+        hand_eye: &Iso3,
+        normal: &crate::solve::params::NormalParam,
+        theta: &[f64; THETA_LEN],
+    ) -> Option<Self> {
+        if theta[8..16].iter().any(|&v| v != 0.0) {
+            return None;
+        }
+        let mut c = [0.0; 8];
+        c.copy_from_slice(&theta[..8]);
+        // The normal `normalize(n0 + a·e1 + b·e2)` as `points_at` evaluates it, and its
+        // derivatives at a = b = 0: the tangent directions' parts normal to n, over |n0|.
+        let n = normal.normal(Vector2::zeros());
+        let len = normal.n0.norm();
+        let tangent = |e: &Vector3<f64>| (e - n * n.dot(e)) / len;
+        Some(Self {
+            camera: crate::solve::params::camera_from(&c),
+            c,
+            // `points_at`'s X at zero perturbations, the same values.
+            x: Iso3::from_parts(
+                (hand_eye.translation.vector + Vector3::zeros()).into(),
+                nalgebra::UnitQuaternion::from_scaled_axis(Vector3::zeros()) * hand_eye.rotation,
+            ),
+            n,
+            d_mm: theta[16],
+            dn: [tangent(&normal.e1), tangent(&normal.e2)],
+        })
+    }
+
+    /// The point of `o` in the base frame (as [`points_at`] gives it, to the bit) and
+    /// `∂p_b/∂θ` (3 × [`THETA_LEN`]); `None` where the ray misses the plane or the pixel
+    /// cannot be undistorted.
+    pub fn point_jacobian(
+        &self,
+        o: &Observed,
+    ) -> Option<(Point3<f64>, nalgebra::SMatrix<f64, 3, THETA_LEN>)> {
+        let m = self.camera.pixel_to_normalised(o.pixel).ok()?;
+        let r = Vector3::new(m.x, m.y, 1.0);
+        let p_c = crate::laser_plane::intersect_ray(&self.n, self.d_mm, &r)?;
+        let p_b = o.pose_base_flange * self.x * p_c;
+        let nr = self.n.dot(&r);
+        let s = -self.d_mm / nr;
+        let rot_base_flange = o.pose_base_flange.rotation.to_rotation_matrix();
+        let rot_base_cam = rot_base_flange * self.x.rotation.to_rotation_matrix();
+        let mut jac = nalgebra::SMatrix::<f64, 3, THETA_LEN>::zeros();
+        // Camera: through the undistorted point, then the ray.
+        let e = crate::camera::undistortion_jacobian(&self.c, o.pixel, m);
+        let jd_inv = self.camera.distortion.jacobian(m).try_inverse()?;
+        let dp_dr = (nalgebra::Matrix3::identity() - r * self.n.transpose() / nr) * s;
+        let dp_dm = rot_base_cam.matrix() * dp_dr.fixed_columns::<2>(0);
+        for k in 0..8 {
+            let dm = -(jd_inv * Vector2::new(e[0][k], e[1][k]));
+            jac.set_column(k, &(dp_dm * dm));
+        }
+        // X: rotation about the hand's axes, then translation.
+        let u = self.x.rotation * p_c.coords;
+        for k in 0..3 {
+            let axis = Vector3::ith(k, 1.0);
+            jac.set_column(8 + k, &(rot_base_flange * axis.cross(&u)));
+            jac.set_column(11 + k, &(rot_base_flange * axis));
+        }
+        // Plane: the normal's two tilts, then d.
+        for k in 0..2 {
+            let dp_c = r * (-s * r.dot(&self.dn[k]) / nr);
+            jac.set_column(14 + k, &(rot_base_cam * dp_c));
+        }
+        jac.set_column(16, &(rot_base_cam * (-r / nr)));
+        Some((p_b, jac))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Camera, Distortion, Intrinsics};
+    use crate::solve::params::NormalParam;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A camera with every distortion term, X, a laser plane about 300 mm out and four flange
+    /// poses, with 25 stripe pixels per pose down the image.
+    fn scene() -> (Camera, Iso3, NormalParam, f64, Vec<Observed>) {
+        let camera = Camera {
+            intrinsics: Intrinsics {
+                fu: 2100.0,
+                fv: 2080.0,
+                u0: 390.0,
+                v0: 280.0,
+            },
+            distortion: Distortion {
+                k1: -0.21,
+                k2: 0.13,
+                p1: 1.2e-3,
+                p2: -7e-4,
+            },
+        };
+        let x = Iso3::from_parts(
+            Translation3::new(12.0, -40.0, 95.0),
+            UnitQuaternion::from_euler_angles(0.1, -0.2, 1.3),
+        );
+        // n·p + d = 0 with n ≈ (0.8, 0, 0.6) and d < 0: the plane in front of the camera.
+        let normal = NormalParam::new(Vector3::new(0.8, 0.05, 0.6));
+        let poses: Vec<Iso3> = (0..4)
+            .map(|i| {
+                let f = f64::from(i);
+                Iso3::from_parts(
+                    Translation3::new(600.0 + 10.0 * f, -50.0 * f, 400.0),
+                    UnitQuaternion::from_euler_angles(3.0 - 0.1 * f, 0.2 * f, -0.5 + 0.3 * f),
+                )
+            })
+            .collect();
+        let obs = poses
+            .iter()
+            .flat_map(|&pose| {
+                (0..25).map(move |k| Observed {
+                    pixel: Vector2::new(300.0 + 7.5 * f64::from(k % 5), 20.0 + 21.3 * f64::from(k)),
+                    pose_base_flange: pose,
+                })
+            })
+            .collect();
+        (camera, x, normal, -320.0, obs)
+    }
+
+    #[test]
+    fn point_jacobian_matches_central_differences_of_points_at() {
+        let (camera, x, normal, d, obs) = scene();
+        let theta = theta(&camera, d);
+        let model = PointModel::new(&x, &normal, &theta).expect("θ has zero perturbations");
+        // Steps: a thousandth of a pixel for the intrinsics, 1e-6 for the distortion and the
+        // radians, 1e-4 mm. Central differences are then exact to O(h²) and to rounding,
+        // ε·|p|/h ≈ 1e-16 · 1e3 mm / 1e-6 = 1e-7 mm per unit of θ at most: 1e-6 of each
+        // column's size (0.1 to 1e3 mm per unit), or of 1 mm per unit, holds them.
+        let steps = [
+            1e-3, 1e-3, 1e-3, 1e-3, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4,
+            1e-6, 1e-6, 1e-4,
+        ];
+        let p0 = points_at(&obs, &x, &normal, &theta);
+        let mut plus = Vec::new();
+        let mut minus = Vec::new();
+        for (j, h) in steps.iter().enumerate() {
+            let mut t = theta;
+            t[j] += h;
+            plus.push(points_at(&obs, &x, &normal, &t));
+            t[j] = theta[j] - h;
+            minus.push(points_at(&obs, &x, &normal, &t));
+        }
+        for (k, o) in obs.iter().enumerate() {
+            let (p, jac) = model.point_jacobian(o).expect("every ray meets the plane");
+            // The same arithmetic as `points_at`'s: the same point, to the bit.
+            assert_eq!(p, p0[k], "point {k}");
+            for (j, h) in steps.iter().enumerate() {
+                let num = (plus[j][k] - minus[j][k]) / (2.0 * h);
+                let col = jac.column(j).into_owned();
+                assert!(
+                    (col - num).norm() <= 1e-6 * col.norm().max(1.0),
+                    "point {k}, θ[{j}]: {col:?} against {num:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn point_model_refuses_a_perturbed_theta() {
+        let (camera, x, normal, d, _) = scene();
+        for j in 8..16 {
+            let mut t = theta(&camera, d);
+            t[j] = 1e-9;
+            assert!(
+                PointModel::new(&x, &normal, &t).is_none(),
+                "θ[{j}] ≠ 0 accepted"
+            );
+        }
+    }
+
+    #[test]
+    fn a_ray_that_misses_the_plane_has_no_point() {
+        let (camera, x, _, d, obs) = scene();
+        // A plane z = −320 mm, behind the camera: s < 0 for every ray.
+        let behind = NormalParam::new(Vector3::new(0.0, 0.0, 1.0));
+        let t = theta(&camera, -d);
+        let model = PointModel::new(&x, &behind, &t).expect("zero perturbations");
+        assert!(obs.iter().all(|o| model.point_jacobian(o).is_none()));
+        assert!(
+            points_at(&obs, &x, &behind, &t)
+                .iter()
+                .all(|p| p.x.is_nan())
+        );
+    }
 }

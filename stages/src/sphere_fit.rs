@@ -820,29 +820,29 @@ fn gauss_newton(
 }
 
 /// How the fitted sphere moves with the calibration: `G = ∂(centre, radius)/∂θ` (4 × p) for
-/// points that are a function of parameters θ, by central differences of the points and the
-/// linearised geometric fit, and `(JᵀJ)⁻¹` of the fit (4 × 4), so that
-/// `Cov(centre, radius) = G·Σθ·Gᵀ + σ²·(JᵀJ)⁻¹` for point noise σ along the radius.
+/// the points of `obs` under `model` (the calibration θ, [`cloud::PointModel`]), from each
+/// point's derivatives in closed form and the linearised geometric fit, and `(JᵀJ)⁻¹` of the
+/// fit (4 × 4), so that `Cov(centre, radius) = G·Σθ·Gᵀ + σ²·(JᵀJ)⁻¹` for point noise σ along
+/// the radius. A point whose ray misses the plane at θ makes both NaN.
 pub fn sensitivity(
-    points_at: &dyn Fn(&[f64]) -> Vec<Point3<f64>>,
-    theta: &[f64],
-    steps: &[f64],
+    model: &crate::cloud::PointModel,
+    obs: &[crate::cloud::Observed],
     center: &Point3<f64>,
 ) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
-    let p0 = points_at(theta);
-    let n = p0.len();
-    let normals: Vec<Vector3<f64>> = p0.iter().map(|p| (p - center).normalize()).collect();
-    let mut dr = DMatrix::zeros(n, theta.len());
-    let mut t = theta.to_vec();
-    for j in 0..theta.len() {
-        let h = steps[j];
-        t[j] = theta[j] + h;
-        let pp = points_at(&t);
-        t[j] = theta[j] - h;
-        let pm = points_at(&t);
-        t[j] = theta[j];
-        for k in 0..n {
-            dr[(k, j)] = normals[k].dot(&((pp[k] - pm[k]) / (2.0 * h)));
+    let n = obs.len();
+    let mut normals = Vec::with_capacity(n);
+    let mut dr = DMatrix::zeros(n, crate::cloud::THETA_LEN);
+    for (k, o) in obs.iter().enumerate() {
+        match model.point_jacobian(o) {
+            Some((p, jac)) => {
+                let u = (p - center).normalize();
+                dr.row_mut(k).copy_from(&(u.transpose() * jac));
+                normals.push(u);
+            }
+            None => {
+                dr.row_mut(k).fill(f64::NAN);
+                normals.push(Vector3::repeat(f64::NAN));
+            }
         }
     }
     response(&normals, &dr)
@@ -1006,9 +1006,10 @@ fn with_calibration_uncertainty(
     let kept = scan.kept_observations(&x);
     let np = crate::solve::params::NormalParam { n0: n, e1, e2 };
     let theta = cloud::theta(&refined.camera, d);
-    let rays = cloud::RayBase::new(&kept, &theta);
-    let at = |th: &[f64]| cloud::points_at(&kept, &x, &np, th, Some(&rays));
-    let Some((g, _)) = sensitivity(&at, &theta, &cloud::THETA_STEPS, &scan.sphere.center_mm) else {
+    let Some(model) = cloud::PointModel::new(&x, &np, &theta) else {
+        return scan;
+    };
+    let Some((g, _)) = sensitivity(&model, &kept, &scan.sphere.center_mm) else {
         return scan;
     };
     let g = if sigma.nrows() > cloud::THETA_LEN {
@@ -1031,7 +1032,7 @@ fn with_calibration_uncertainty(
     scan
 }
 
-/// The covariance of `[camera (8), X (6), plane (3)]` (the order of `cloud::THETA_STEPS`), then
+/// The covariance of `[camera (8), X (6), plane (3)]` (the order of θ, `cloud::THETA_LEN`), then
 /// the six θ0 corrections (degrees) when the calibration estimated them; `None` without X's.
 fn calibration_covariance(
     r: &crate::joint_refine::Refined,
