@@ -15,9 +15,14 @@ use nalgebra::{Point3, Vector2};
 use crate::camera::Camera;
 use crate::geometry::Iso3;
 
-/// Rim samples: the polygon's centroid differs from the curve's by O((2π/N)²·offset), far
-/// below 1e-4 px at this N.
-const RIM_SAMPLES: usize = 128;
+/// Rim samples. The inscribed polygon's centroid differs from the curve's by a series in even
+/// powers of the samples' spacing, `c₂·h² + c₄·h⁴ + …`: the centroids of the 64-gon and of the
+/// 32-gon of every other sample give `(4·C₆₄ − C₃₂)/3` (Richardson), rid of the h² term. On a
+/// board tilted 57° under strong distortion that is 6e-7 px from the curve's centroid, where
+/// the 128-gon alone, twice the projections, was 5e-5 px (unit-tested below). An error common
+/// to every circle moves the calibration coherently: 5e-5 px moved the `paper` session's Z by
+/// 0.07 of its standard deviation, and 6e-7 px moves it by about a thousandth.
+const RIM_SAMPLES: usize = 64;
 
 /// The rim's directions `(cos a, sin a)` at `a = 2πk/N`: the same for every circle, so computed
 /// once: the sines and cosines were half of this function's instructions.
@@ -37,16 +42,26 @@ pub fn offset(
     radius_mm: f64,
 ) -> Option<Vector2<f64>> {
     let centre = camera.project(&(pose_cam_world * Point3::new(centre_mm.x, centre_mm.y, 0.0)))?;
-    let mut rim = Vec::with_capacity(RIM_SAMPLES);
-    for unit in UNIT_RIM.iter() {
+    let mut rim = [Vector2::zeros(); RIM_SAMPLES];
+    for (out, unit) in rim.iter_mut().zip(UNIT_RIM.iter()) {
         let w = centre_mm + unit * radius_mm;
-        rim.push(camera.project(&(pose_cam_world * Point3::new(w.x, w.y, 0.0)))? - centre);
+        *out = camera.project(&(pose_cam_world * Point3::new(w.x, w.y, 0.0)))? - centre;
     }
-    // Area centroid of the polygon (coordinates relative to the centre's image, for precision).
+    // Coordinates relative to the centre's image, for precision.
+    let fine = polygon_centroid(rim.iter().copied(), RIM_SAMPLES)?;
+    let coarse = polygon_centroid(rim.iter().step_by(2).copied(), RIM_SAMPLES / 2)?;
+    Some((4.0 * fine - coarse) / 3.0)
+}
+
+/// Area centroid of the closed polygon of `n` vertices (Green's theorem); `None` if its area
+/// vanishes.
+fn polygon_centroid(
+    vertices: impl Iterator<Item = Vector2<f64>> + Clone,
+    n: usize,
+) -> Option<Vector2<f64>> {
+    let next = vertices.clone().cycle().skip(1);
     let (mut area2, mut cx, mut cy) = (0.0, 0.0, 0.0);
-    for k in 0..RIM_SAMPLES {
-        let p = rim[k];
-        let q = rim[(k + 1) % RIM_SAMPLES];
+    for (p, q) in vertices.zip(next).take(n) {
         let cross = p.x * q.y - q.x * p.y;
         area2 += cross;
         cx += (p.x + q.x) * cross;
@@ -103,5 +118,54 @@ mod tests {
         let o = offset(&cam, &tilted, Vector2::zeros(), 2.0).expect("in front");
         // Order of magnitude of the paper's 0.07–0.15 px on a tilted board.
         assert!(o.norm() > 0.01 && o.norm() < 1.0, "{o:?}");
+    }
+
+    /// The centroid of the image of a disc on a board tilted 57°, near the image corner,
+    /// under strong distortion: the 4096-gon's centroid (its own error 5e-8 px, the h²
+    /// series) against the 64/32 extrapolation, which holds it to 2e-6 px; the 64-gon alone
+    /// is 2e-4 px off, so the test fails without the extrapolation.
+    #[test]
+    fn extrapolated_centroid_matches_a_fine_polygon() {
+        let cam = Camera {
+            intrinsics: Intrinsics {
+                fu: 2000.0,
+                fv: 2000.0,
+                u0: 384.0,
+                v0: 288.0,
+            },
+            distortion: Distortion {
+                k1: -0.25,
+                k2: 0.15,
+                p1: 1e-3,
+                p2: -8e-4,
+            },
+        };
+        let pose = iso_from_rotvec(
+            Vector3::new(0.9, 0.4, 0.1),
+            Vector3::new(-60.0, 40.0, 350.0),
+        );
+        for centre in [
+            Vector2::zeros(),
+            Vector2::new(80.0, 60.0),
+            Vector2::new(-90.0, 70.0),
+        ] {
+            let fine = {
+                let n = 4096;
+                let c = cam
+                    .project(&(pose * Point3::new(centre.x, centre.y, 0.0)))
+                    .expect("in front");
+                let rim = (0..n).map(|k| {
+                    let a = std::f64::consts::TAU * k as f64 / n as f64;
+                    let w = centre + 5.0 * Vector2::new(a.cos(), a.sin());
+                    cam.project(&(pose * Point3::new(w.x, w.y, 0.0)))
+                        .expect("in front")
+                        - c
+                });
+                polygon_centroid(rim.collect::<Vec<_>>().into_iter(), n).expect("an area")
+            };
+            let o = offset(&cam, &pose, centre, 5.0).expect("in front");
+            assert!((o - fine).norm() < 2e-6, "{o:?} against {fine:?}");
+            assert!(fine.norm() > 0.02, "a bias to measure: {fine:?}");
+        }
     }
 }
