@@ -541,11 +541,14 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
         var: f64,
         fit_rms: f64,
     }
+    // Each profile's log mass, once: a profile is in up to 13 fits.
+    let ln_mass: Vec<f64> = profiles.iter().map(|q| q.mass.max(1e-9).ln()).collect();
+    let mut near: Vec<usize> = Vec::with_capacity(2 * reach + 1);
     let fits: Vec<Option<Local>> = profiles
         .iter()
         .enumerate()
         .map(|(i, p)| {
-            let mut near = Vec::new();
+            near.clear();
             // Walk both ways while the run continues (consecutive lines, small steps).
             for dir in [-1i64, 1] {
                 let mut prev = *p;
@@ -558,7 +561,7 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
                     {
                         break;
                     }
-                    near.push(q);
+                    near.push(j as usize);
                     prev = q;
                     j += dir;
                 }
@@ -566,17 +569,18 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
             if near.len() < 4 {
                 return None;
             }
-            near.push(*p);
+            near.push(i);
             let mut ata = nalgebra::Matrix3::<f64>::zeros();
             let mut atb = nalgebra::Vector3::<f64>::zeros();
             let (mut sdd, mut sd, mut sl, mut sdl, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
             let mut vars = Vec::with_capacity(near.len());
-            for q in &near {
+            for &k in &near {
+                let q = &profiles[k];
                 let d = q.line as f64 - p.line as f64;
                 let row = nalgebra::Vector3::new(1.0, d, d * d);
                 ata += row * row.transpose();
                 atb += row * q.centre;
-                let l = q.mass.max(1e-9).ln();
+                let l = ln_mass[k];
                 sd += d;
                 sdd += d * d;
                 sl += l;
@@ -587,7 +591,8 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
             let coef = ata.try_inverse()? * atb;
             let fit_rms = (near
                 .iter()
-                .map(|q| {
+                .map(|&k| {
+                    let q = &profiles[k];
                     let d = q.line as f64 - p.line as f64;
                     (q.centre - coef[0] - coef[1] * d - coef[2] * d * d).powi(2)
                 })
