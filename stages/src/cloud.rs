@@ -222,11 +222,7 @@ pub fn points_at(
     theta: &[f64],
 ) -> Vec<Point3<f64>> {
     let cam = crate::solve::params::camera_from(&theta[..8]);
-    let x = Iso3::from_parts(
-        (hand_eye.translation.vector + Vector3::new(theta[11], theta[12], theta[13])).into(),
-        nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(theta[8], theta[9], theta[10]))
-            * hand_eye.rotation,
-    );
+    let x = hand_eye_at(hand_eye, theta);
     let n = normal.normal(Vector2::new(theta[14], theta[15]));
     let nan = Point3::new(f64::NAN, f64::NAN, f64::NAN);
     obs.iter()
@@ -238,6 +234,16 @@ pub fn points_at(
         })
         .map(|p| p.unwrap_or(nan))
         .collect()
+}
+
+/// X under θ's perturbations: rotated about H's axes by θ[8..11] (radians), moved by
+/// θ[11..14] (mm).
+fn hand_eye_at(hand_eye: &Iso3, theta: &[f64]) -> Iso3 {
+    Iso3::from_parts(
+        (hand_eye.translation.vector + Vector3::new(theta[11], theta[12], theta[13])).into(),
+        nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(theta[8], theta[9], theta[10]))
+            * hand_eye.rotation,
+    )
 }
 
 /// [`points_at`] at a calibration θ (X's and the normal's perturbations zero), with each
@@ -280,11 +286,8 @@ impl PointModel {
         Some(Self {
             camera: crate::solve::params::camera_from(&c),
             c,
-            // `points_at`'s X at zero perturbations, the same values.
-            x: Iso3::from_parts(
-                (hand_eye.translation.vector + Vector3::zeros()).into(),
-                nalgebra::UnitQuaternion::from_scaled_axis(Vector3::zeros()) * hand_eye.rotation,
-            ),
+            // `points_at`'s X, the same values.
+            x: hand_eye_at(hand_eye, theta),
             n,
             d_mm: theta[16],
             dn: [tangent(&normal.e1), tangent(&normal.e2)],
