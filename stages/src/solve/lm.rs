@@ -120,6 +120,10 @@ pub enum Failure {
     NotFinite,
     /// The normal equations are singular even with damping: some parameter is not determined.
     Singular,
+    /// A block lists a parameter twice. Its meaning is ambiguous (forward differences give each
+    /// copy the whole derivative, an exact Jacobian may split it between them), and `JᵀJ`'s sums
+    /// take a block's parameters as distinct: the problem is refused, not solved wrongly.
+    RepeatedParameter { block: usize, param: usize },
 }
 
 /// Total cost at x.
@@ -404,6 +408,26 @@ pub fn covariance_at(
         .ok_or(Failure::Singular)
 }
 
+/// The first block that lists a parameter twice, with that parameter. A block whose list is
+/// its predecessor's is not read again.
+fn repeated_parameter(problem: &impl Residuals) -> Option<(usize, usize)> {
+    let mut previous: &[usize] = &[];
+    for b in 0..problem.n_blocks() {
+        let params = problem.block_params(b);
+        if params != previous {
+            let twice = (1..params.len()).find_map(|i| {
+                let p = params[i];
+                params[..i].contains(&p).then_some(p)
+            });
+            if let Some(param) = twice {
+                return Some((b, param));
+            }
+        }
+        previous = params;
+    }
+    None
+}
+
 /// Each parameter's position among the free ones (`usize::MAX` if fixed), and the free ones.
 fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
     let mut slot = vec![usize::MAX; n];
@@ -418,7 +442,8 @@ fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
 }
 
 /// `JᵀJ` over the free parameters at `x` (no step taken), with the free parameters' indices:
-/// what an identifiability analysis reads.
+/// what an identifiability analysis reads. For a problem [`solve`] accepts (no block lists a
+/// parameter twice).
 pub fn information(
     problem: &impl Residuals,
     x: &[f64],
@@ -454,6 +479,9 @@ pub fn solve(
     fixed: &[bool],
     opts: &Options,
 ) -> Result<Solution, Failure> {
+    if let Some((block, param)) = repeated_parameter(problem) {
+        return Err(Failure::RepeatedParameter { block, param });
+    }
     let (slot, free) = slots(problem.n_params(), fixed);
     let nf = free.len();
     let n_residuals: usize = (0..problem.n_blocks()).map(|b| problem.block_len(b)).sum();
@@ -652,6 +680,34 @@ mod tests {
         }
         let r = solve(&Sum, &[0.0, 0.0], &[false, false], &Options::default());
         assert_eq!(r.err(), Some(Failure::Singular));
+    }
+
+    #[test]
+    fn a_block_listing_a_parameter_twice_is_refused() {
+        // y = a·t, but the third block lists a twice: refused with the block and the parameter.
+        struct Twice;
+        impl Residuals for Twice {
+            fn n_params(&self) -> usize {
+                2
+            }
+            fn n_blocks(&self) -> usize {
+                4
+            }
+            fn block_params(&self, b: usize) -> &[usize] {
+                if b == 2 { &[1, 0, 1] } else { &[0, 1] }
+            }
+            fn block_len(&self, _b: usize) -> usize {
+                1
+            }
+            fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+                out[0] = x[0] * b as f64 + x[1] - 2.0 * b as f64;
+            }
+        }
+        let r = solve(&Twice, &[0.0, 0.0], &[false, false], &Options::default());
+        assert_eq!(
+            r.err(),
+            Some(Failure::RepeatedParameter { block: 2, param: 1 })
+        );
     }
 
     #[test]
