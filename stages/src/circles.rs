@@ -312,9 +312,24 @@ fn integral_image(ink: &[f64], w: usize, h: usize) -> Vec<f64> {
     integral
 }
 
+crate::cpu::avx2_dispatch! {
 /// Pixels whose ink exceeds the local mean over a `(2·half + 1)²` window (clipped by the
 /// image's sides), from the integral image `(w + 1) × (h + 1)`, by more than `tau`.
+///
+/// Run compiled for AVX2 where the CPU has it ([`crate::cpu`]): the same map.
 fn foreground(
+    ink: &[f64],
+    integral: &[f64],
+    w: usize,
+    h: usize,
+    half: usize,
+    tau: f64,
+) -> Vec<bool> = foreground_body;
+}
+
+/// [`foreground`] itself, inlined into each instruction set's version.
+#[inline(always)]
+fn foreground_body(
     ink: &[f64],
     integral: &[f64],
     w: usize,
@@ -957,6 +972,13 @@ mod tests {
             let integral = integral_image(&ink, w, h);
             let tau = 20.0;
             let fg = foreground(&ink, &integral, w, h, half, tau);
+            // The baseline build, which runs where the CPU has no AVX2 (on one with it,
+            // `foreground` ran the other): the same map.
+            assert_eq!(
+                foreground_body(&ink, &integral, w, h, half, tau),
+                fg,
+                "{w} × {h}"
+            );
             for v in 0..h {
                 for u in 0..w {
                     let (v0, v1) = (v.saturating_sub(half), (v + half + 1).min(h));

@@ -38,6 +38,7 @@ pub mod camera;
 pub mod centroid_bias;
 pub mod circles;
 pub mod cloud;
+mod cpu;
 pub mod decode;
 pub mod error;
 pub mod external;

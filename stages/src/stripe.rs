@@ -238,6 +238,7 @@ fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
     Some(angle.sin().abs() > angle.cos().abs())
 }
 
+crate::cpu::avx2_dispatch! {
 /// The best ridge of one line: index and response `I(k) − (I(k−w) + I(k+w))/2`, which answers
 /// a narrow stripe fully, a step (a circle's or the sphere's edge) by half its height at most,
 /// and broad shading hardly at all. The first maximum wins.
@@ -250,7 +251,14 @@ fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
 /// stripe less its ambient light), so the responses are ordered and the first position whose
 /// response is not below the maximum is the first maximum; its own response is returned (the
 /// sign of a zero included), as a scan that keeps the first of equals would.
-fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) {
+///
+/// Run compiled for AVX2 where the CPU has it ([`crate::cpu`]): the same result to the bit.
+fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) = ridge_body;
+}
+
+/// [`ridge`] itself, inlined into each instruction set's version.
+#[inline(always)]
+fn ridge_body<P: Level>(line: &[P], w: usize) -> (usize, f64) {
     const LANES: usize = 8;
     let none = (0usize, f64::MIN);
     let n = line.len();
@@ -805,6 +813,23 @@ mod tests {
                 // Scan frames' f32 levels: the same answer, the response exact in f32.
                 let line32: Vec<f32> = line.iter().map(|&x| x as f32).collect();
                 assert_eq!(ridge(&line32, w), naive(&line, w), "f32, n {n}, w {w}");
+                // The baseline build of the same code, which `ridge` runs where the CPU has
+                // no AVX2 (on a CPU with AVX2 `ridge` above ran the other build).
+                assert_eq!(ridge_body(&line, w), naive(&line, w), "body, n {n}, w {w}");
+                assert_eq!(
+                    ridge_body(&line32, w),
+                    naive(&line, w),
+                    "body f32, n {n}, w {w}"
+                );
+                // Levels with fractions (the board's stripe less its ambient light): the two
+                // builds agree to the bit, on the position, the response and its sign.
+                let fractional: Vec<f64> = line
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &x)| x / 3.0 - 0.7 + (k as f64 * 0.37).sin() * 1e-3)
+                    .collect();
+                let (a, b) = (ridge(&fractional, w), ridge_body(&fractional, w));
+                assert_eq!((a.0, a.1.to_bits()), (b.0, b.1.to_bits()), "n {n}, w {w}");
             }
         }
     }
