@@ -214,6 +214,22 @@ struct Component {
     border: bool,
 }
 
+/// The first index from `from` on where `row` holds `value`, or `row.len()`. Runs of 16
+/// that hold none are passed over by a reduction without early exit (which vectorises); most
+/// of a row is background, most of a circle's run foreground.
+fn first_equal(row: &[bool], from: usize, value: bool) -> usize {
+    const RUN: usize = 16;
+    let mut start = from;
+    for run in row[from.min(row.len())..].chunks(RUN) {
+        let any = run.iter().fold(false, |a, &f| a | (f == value));
+        if any {
+            return start + run.iter().position(|&f| f == value).unwrap_or(run.len());
+        }
+        start += run.len();
+    }
+    row.len()
+}
+
 /// The connected components of `fg` (`w × h`, 8-neighbour), in the raster order of their first
 /// pixel. Labelled by runs: each row's runs of foreground are joined (union–find) to the runs
 /// of the row above that touch them, diagonals included, and a run's moments are closed-form
@@ -237,10 +253,11 @@ fn components(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
         let first = runs.len();
         let mut u = 0;
         while u < w {
-            let Some(u0) = row[u..].iter().position(|&f| f).map(|k| u + k) else {
+            let u0 = first_equal(row, u, true);
+            if u0 == w {
                 break;
-            };
-            let u1 = row[u0..].iter().position(|&f| !f).map_or(w, |k| u0 + k);
+            }
+            let u1 = first_equal(row, u0, false);
             let me = runs.len();
             runs.push((v, u0, u1));
             parent.push(me);
@@ -893,8 +910,18 @@ mod tests {
         // arms join rows later, everything touching) and sizes down to one row or column:
         // the same components, moments and order as a flood fill.
         let mut next = crate::solve::xorshift(11);
-        for (w, h) in [(1, 1), (1, 9), (9, 1), (13, 7), (40, 31), (64, 64)] {
-            for density in [5u64, 30, 50, 70, 95] {
+        // Rows of 200 at 1% and 99% hold runs of both kinds longer than the 16 the run
+        // search passes over at once.
+        for (w, h) in [
+            (1, 1),
+            (1, 9),
+            (9, 1),
+            (13, 7),
+            (40, 31),
+            (64, 64),
+            (200, 5),
+        ] {
+            for density in [1u64, 5, 30, 50, 70, 95, 99] {
                 let fg: Vec<bool> = (0..w * h).map(|_| next() % 100 < density).collect();
                 let got = components(&fg, w, h);
                 assert_eq!(
