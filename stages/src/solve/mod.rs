@@ -36,7 +36,60 @@ pub fn order_statistic(v: &mut [f64], k: usize) -> Option<f64> {
     {
         return Some(x);
     }
+    // Many values of any kind (a difference of floats): bracketed from a sample first.
+    if n >= TAIL_MIN_LEN
+        && let Some(x) = bracketed_order_statistic(v, k)
+    {
+        return Some(x);
+    }
     let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    Some(*x)
+}
+
+/// The `k`-th smallest of `v` from a bracket (Floyd and Rivest's idea): the keys of an evenly
+/// spaced sample of √n values, sorted, give two bounds that rank `k` lies between with a
+/// margin of 3 standard deviations of the sample's rank; one pass counts the values below the
+/// lower bound and gathers those inside (a few percent), and a selection among those gives the
+/// answer. `None` when rank `k` falls outside the bracket after all (then the caller selects
+/// among all values). Keys are `total_cmp`'s order, so the result is its selection's, to the
+/// bit.
+fn bracketed_order_statistic(v: &[f64], k: usize) -> Option<f64> {
+    let n = v.len();
+    let key = |x: f64| total_key(x.to_bits() as i64);
+    let m = (n as f64).sqrt() as usize;
+    let every = n / m;
+    let mut sample: Vec<i64> = v.iter().step_by(every).map(|&x| key(x)).collect();
+    sample.sort_unstable();
+    let m = sample.len();
+    // The rank of the k-th value among the sample's, and 3 sd of it (binomial).
+    let at = k as f64 / n as f64 * m as f64;
+    let p = k as f64 / n as f64;
+    let margin = 3.0 * (m as f64 * p * (1.0 - p)).sqrt() + 2.0;
+    // Near an end the bracket is open on that side.
+    let lo = if at - margin >= 1.0 {
+        sample[(at - margin) as usize]
+    } else {
+        i64::MIN
+    };
+    let hi = if at + margin < (m - 1) as f64 {
+        sample[(at + margin) as usize]
+    } else {
+        i64::MAX
+    };
+    let mut below = 0usize;
+    let mut inside: Vec<f64> = Vec::with_capacity(4 * (margin as usize + 1) * every);
+    for &x in v {
+        let q = key(x);
+        if q < lo {
+            below += 1;
+        } else if q <= hi {
+            inside.push(x);
+        }
+    }
+    if k < below || k - below >= inside.len() {
+        return None;
+    }
+    let (_, x, _) = inside.select_nth_unstable_by(k - below, f64::total_cmp);
     Some(*x)
 }
 
@@ -122,16 +175,32 @@ fn tail_order_statistic(v: &[f64], k: usize) -> f64 {
     let keep = if upper { n - k } else { k + 1 };
     let mut heap: BinaryHeap<i64> = v[..keep].iter().map(|&x| orient(x)).collect();
     let mut worst = heap.peek().copied().unwrap_or(i64::MAX);
-    for &x in &v[keep..] {
-        let key = orient(x);
-        if key < worst {
-            heap.pop();
-            heap.push(key);
-            worst = heap.peek().copied().unwrap_or(i64::MAX);
+    let value = |worst: i64| f64::from_bits(total_key(if upper { !worst } else { worst }) as u64);
+    // The heap's worst as a value: a run of values all beyond it in the float order (above it
+    // for the lower tail, below for the upper) has keys all beyond its key, and none would
+    // enter. That test is a comparison a value, which vectorises; it fails on a NaN bound or
+    // value and on ±0 against ∓0, and such a run is read key by key.
+    let mut bound = value(worst);
+    for run in v[keep..].chunks(32) {
+        let beyond = if upper {
+            run.iter().fold(true, |all, &x| all & (x < bound))
+        } else {
+            run.iter().fold(true, |all, &x| all & (x > bound))
+        };
+        if beyond {
+            continue;
+        }
+        for &x in run {
+            let key = orient(x);
+            if key < worst {
+                heap.pop();
+                heap.push(key);
+                worst = heap.peek().copied().unwrap_or(i64::MAX);
+                bound = value(worst);
+            }
         }
     }
-    let key = if upper { !worst } else { worst };
-    f64::from_bits(total_key(key) as u64)
+    value(worst)
 }
 
 /// A two-entry memo for what a residual computes from a few parameters (a view's pose from X
@@ -199,14 +268,11 @@ mod tests {
         );
     }
 
-    #[test]
-    fn tail_percentiles_are_the_selected_value() {
-        // Long enough for the heap: both tails at and inside the 1/64 limit, of noise, of few
-        // distinct values (ties), of sorted and reversed runs (every value enters the heap),
-        // of constant data, with ±0, infinities and NaNs of both signs: to the bit what a
-        // full selection gives.
-        let mut next = xorshift(5);
-        let n = 20_000;
+    /// Data that selections get wrong: noise of both signs, few distinct values (ties),
+    /// sorted and reversed runs, constant data, noise with ±0, infinities and NaNs of both
+    /// signs, and ±0 at one end.
+    fn hard_cases(n: usize, seed: u64) -> Vec<Vec<f64>> {
+        let mut next = xorshift(seed);
         let noise: Vec<f64> = (0..n)
             .map(|_| (next() % 1_000_000) as f64 / 7.0 - 5e4)
             .collect();
@@ -225,8 +291,27 @@ mod tests {
                 f64::NEG_INFINITY,
             ][k % 6];
         }
+        // ±0 mixed at the low end, 2% of the values: −0 sorts below +0.
+        let zeros: Vec<f64> = (0..n)
+            .map(|k| match k % 100 {
+                0 => 0.0,
+                1 => -0.0,
+                _ => 1.0 + (next() % 1000) as f64,
+            })
+            .collect();
+        vec![noise, levels, sorted, reversed, constant, special, zeros]
+    }
+
+    #[test]
+    fn tail_percentiles_are_the_selected_value() {
+        // Long enough for the heap: both tails at and inside the 1/64 limit, of noise, of few
+        // distinct values (ties), of sorted and reversed runs (every value enters the heap),
+        // of constant data, with ±0, infinities and NaNs of both signs: to the bit what a
+        // full selection gives.
+        let n = 20_000;
+        let cases = hard_cases(n, 5);
         let limit = n / TAIL_FRACTION;
-        for data in [&noise, &levels, &sorted, &reversed, &constant, &special] {
+        for data in &cases {
             for k in [0, 1, 57, limit, n - 1 - limit, n - 58, n - 2, n - 1] {
                 let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
                 let got = order_statistic(&mut data.clone(), k).expect("k in range");
@@ -294,6 +379,40 @@ mod tests {
                 assert_eq!(got.to_bits(), want.to_bits(), "{bad} at {at}");
             }
         }
+    }
+
+    #[test]
+    fn bracketed_selection_is_the_selected_value() {
+        // The hard cases (sorted and reversed runs: the sample's even spacing meets the data's
+        // order) and a narrow cluster with far outliers: where the bracket holds rank k, to
+        // the bit what a full selection gives; `order_statistic` always.
+        let n = 30_011;
+        let mut cases = hard_cases(n, 31);
+        let mut next = xorshift(37);
+        cases.push(
+            (0..n)
+                .map(|k| match k % 1000 {
+                    0 => 1e300,
+                    1 => -1e-300,
+                    _ => 1.0 + (next() % 1_000_000) as f64 * 1e-15,
+                })
+                .collect(),
+        );
+        let mut bracketed = 0;
+        for data in &cases {
+            for k in [0, 500, n / 3, n / 2, n - 501, n - 1] {
+                let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
+                let got = order_statistic(&mut data.clone(), k).expect("k in range");
+                assert_eq!(got.to_bits(), want.to_bits(), "k {k}");
+                if let Some(got) = bracketed_order_statistic(data, k) {
+                    assert_eq!(got.to_bits(), want.to_bits(), "k {k}");
+                    bracketed += 1;
+                }
+            }
+        }
+        // The bracket holds the rank nearly always: the test exercises it, not the fallback.
+        let tried = cases.len() * 6;
+        assert!(bracketed + 4 >= tried, "{bracketed} of {tried} bracketed");
     }
 
     #[test]
