@@ -97,12 +97,15 @@ struct Plane<'a, P: Level> {
 }
 
 impl<P: Level> Plane<'_, P> {
-    fn at(&self, along_rows: bool, line: usize, k: usize) -> f64 {
-        if along_rows {
-            self.data[line * self.w + k].into()
+    /// Line `line`'s pixel `k` as `f64` (along a row, or down a column), the orientation
+    /// decided once: the pixel is `data[start + k·step]`.
+    fn line_reader(&self, along_rows: bool, line: usize) -> impl Fn(usize) -> f64 + '_ {
+        let (start, step) = if along_rows {
+            (line * self.w, 1)
         } else {
-            self.data[k * self.w + line].into()
-        }
+            (line, self.w)
+        };
+        move |k| self.data[start + k * step].into()
     }
     fn lines(&self, along_rows: bool) -> (usize, usize) {
         if along_rows {
@@ -342,17 +345,14 @@ fn line_of<P>(lines: &[P], len: usize, l: usize) -> &[P] {
 /// Full width at half height above the local background, in pixels.
 fn fwhm<P: Level>(p: &Plane<'_, P>, along_rows: bool, line: usize, k: usize, w: usize) -> f64 {
     let (_, len) = p.lines(along_rows);
-    let bg = p.at(along_rows, line, k.saturating_sub(w)).min(p.at(
-        along_rows,
-        line,
-        (k + w).min(len - 1),
-    ));
-    let half = bg + 0.5 * (p.at(along_rows, line, k) - bg);
+    let at = p.line_reader(along_rows, line);
+    let bg = at(k.saturating_sub(w)).min(at((k + w).min(len - 1)));
+    let half = bg + 0.5 * (at(k) - bg);
     let (mut a, mut b) = (k, k);
-    while a > 0 && k - a < 3 * w && p.at(along_rows, line, a - 1) > half {
+    while a > 0 && k - a < 3 * w && at(a - 1) > half {
         a -= 1;
     }
-    while b + 1 < len && b - k < 3 * w && p.at(along_rows, line, b + 1) > half {
+    while b + 1 < len && b - k < 3 * w && at(b + 1) > half {
         b += 1;
     }
     (b - a + 1) as f64
@@ -489,22 +489,34 @@ fn centroid<P: Level>(
         return None;
     }
     let (a, b) = (lo.floor() as usize, hi.ceil() as usize);
+    let at = p.line_reader(along_rows, line);
     let (bg0, bg1) = if local {
-        (p.at(along_rows, line, a - 1), p.at(along_rows, line, b + 1))
+        (at(a - 1), at(b + 1))
     } else {
         (0.0, 0.0)
     };
     let (mut sw, mut sx, mut sxx) = (0.0, 0.0, 0.0);
     for q in a..=b {
         let x = q as f64;
-        // Coverage of pixel q (extent x ± 0.5) by the window [lo, hi].
-        let cover = ((x + 0.5).min(hi) - (x - 0.5).max(lo)).clamp(0.0, 1.0);
+        // Coverage of pixel q (extent x ± 0.5) by the window [lo, hi]: whole inside it (the
+        // clamped overlap is then (x + 0.5) − (x − 0.5), exactly 1), else the overlap.
+        let (upper, lower) = (x + 0.5, x - 0.5);
+        let cover = if upper <= hi && lower >= lo {
+            1.0
+        } else {
+            (upper.min(hi) - lower.max(lo)).clamp(0.0, 1.0)
+        };
         if cover == 0.0 {
             continue;
         }
-        let t = (x - (a as f64 - 1.0)) / ((b - a + 2) as f64);
-        let bg = bg0 + (bg1 - bg0) * t;
-        let val = p.at(along_rows, line, q) - bg;
+        let level = at(q);
+        // Without a local background, bg is 0 + 0·t = +0 and `level − bg` is `level`.
+        let val = if local {
+            let t = (x - (a as f64 - 1.0)) / ((b - a + 2) as f64);
+            level - (bg0 + (bg1 - bg0) * t)
+        } else {
+            level
+        };
         let xc = x - centre;
         sw += cover * val;
         sx += cover * val * xc;
