@@ -218,16 +218,28 @@ fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
         return None;
     }
     let (mut n, mut su, mut sv, mut suu, mut svv, mut suv) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for v in 0..p.h {
-        for u in 0..p.w {
-            if p.data[v * p.w + u].into() > 0.5 * top {
-                let (x, y) = (u as f64, v as f64);
-                n += 1.0;
-                su += x;
-                sv += y;
-                suu += x * x;
-                svv += y * y;
-                suv += x * y;
+    let bright = 0.5 * top;
+    // Few pixels are bright: a run of 32 whose maximum (a reduction that vectorises) is not
+    // is passed over. The sums still run in raster order.
+    const RUN: usize = 32;
+    for (v, row) in p.data.chunks(p.w.max(1)).enumerate() {
+        for (r, run) in row.chunks(RUN).enumerate() {
+            let run_max = run
+                .iter()
+                .fold(P::LOWEST, |a, &x| if x > a { x } else { a });
+            if !(run_max.into() > bright) {
+                continue;
+            }
+            for (i, &level) in run.iter().enumerate() {
+                if level.into() > bright {
+                    let (x, y) = ((r * RUN + i) as f64, v as f64);
+                    n += 1.0;
+                    su += x;
+                    sv += y;
+                    suu += x * x;
+                    svv += y * y;
+                    suv += x * y;
+                }
             }
         }
     }
