@@ -136,18 +136,8 @@ pub fn extract_on_board(
         return Err("the stripe and board images differ in size".into());
     }
     // Ambient ratio k: the median of S/B over well-lit pixels (the stripe is a small part).
-    let ratios: Vec<f64> = stripe
-        .data
-        .iter()
-        .zip(&board.data)
-        .step_by(3)
-        .filter(|(_, b)| **b > 0.1 * board.max_level)
-        .map(|(s, b)| f64::from(*s) / f64::from(*b))
-        .collect();
-    if ratios.len() < 100 {
-        return Err("the board image is dark: the ambient light cannot be removed".into());
-    }
-    let k = percentile(ratios, 0.5);
+    let k = ambient_ratio(stripe, board)
+        .ok_or("the board image is dark: the ambient light cannot be removed")?;
     let laser: Vec<f64> = stripe
         .data
         .iter()
@@ -164,27 +154,118 @@ pub fn extract_on_board(
             .collect();
         percentile(sample.clone(), 0.99) - percentile(sample, 0.01)
     };
-    // |∇B| (central differences, /2) above 4% of the range, compared squared, row by row.
     let limit = (2.0 * 0.04 * range).max(0.0);
-    let limit2 = limit * limit;
-    let mut edge = vec![false; w * h];
-    let rows: Vec<&[f32]> = board.data.chunks_exact(w).collect();
-    for (v, e) in edge
-        .chunks_exact_mut(w)
-        .enumerate()
-        .take(h.saturating_sub(1))
-        .skip(1)
-    {
-        let (up, row, down) = (rows[v - 1], rows[v], rows[v + 1]);
-        for u in 1..w.saturating_sub(1) {
-            let gx = f64::from(row[u + 1]) - f64::from(row[u - 1]);
-            let gy = f64::from(down[u]) - f64::from(up[u]);
-            e[u] = gx * gx + gy * gy > limit2;
-        }
-    }
+    let edges = PrintEdges {
+        board: &board.data,
+        w,
+        h,
+        limit2: limit * limit,
+    };
     let plane = Plane { w, h, data: &laser };
     let along_rows = orientation(&plane).ok_or("no laser stripe in the image (laser off?)")?;
-    measure(&plane, along_rows, params, Some(&edge), None)
+    measure(&plane, along_rows, params, Some(&edges), None)
+}
+
+/// The ambient ratio of a stripe image to its board image: the median of `S/B` over every
+/// third pixel where the board is lit (`B` above a tenth of its full level); `None` for fewer
+/// than 100 such pixels.
+///
+/// 8-bit images (every level a whole number to 255, checked first) have at most
+/// 256² distinct pairs `(S, B)`: the pairs are counted, their ratios sorted, and the counts'
+/// running sum passes the median's rank at the answer. Each ratio is computed as the
+/// selection computes it, so the result is the selection's to the bit, without moving
+/// 150 000 values several times.
+fn ambient_ratio(stripe: &Gray, board: &Gray) -> Option<f64> {
+    let lit = |b: f32| b > 0.1 * board.max_level;
+    let samples = || stripe.data.iter().zip(&board.data).step_by(3);
+    let counted = board.max_level <= 255.0
+        && stripe.max_level <= 255.0
+        && bytes(&board.data)
+        && bytes(&stripe.data);
+    let mut counts = vec![0u32; 256 * 256];
+    let mut n = 0usize;
+    if counted {
+        for (&s, &b) in samples() {
+            if lit(b) {
+                counts[(byte_of(s) << 8 | byte_of(b)) & 0xffff] += 1;
+                n += 1;
+            }
+        }
+    }
+    let ratio = |s: f32, b: f32| f64::from(s) / f64::from(b);
+    if !counted {
+        let ratios: Vec<f64> = samples()
+            .filter(|(_, b)| lit(**b))
+            .map(|(s, b)| ratio(*s, *b))
+            .collect();
+        return (ratios.len() >= 100).then(|| percentile(ratios, 0.5));
+    }
+    if n < 100 {
+        return None;
+    }
+    let rank = ((n - 1) as f64 * 0.5).round() as usize;
+    let mut pairs: Vec<(f64, u32)> = counts
+        .iter()
+        .enumerate()
+        .filter(|(_, c)| **c > 0)
+        .map(|(i, &c)| (ratio((i / 256) as f32, (i % 256) as f32), c))
+        .collect();
+    pairs.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let mut below = 0usize;
+    pairs.into_iter().find_map(|(r, c)| {
+        below += c as usize;
+        (below > rank).then_some(r)
+    })
+}
+
+/// A level `x` read through `x + 2²³`, whose low mantissa bits are `x` itself when `x` is a
+/// whole number below 2²³ (a float-to-integer conversion is a dozen instructions of range
+/// checks).
+const BYTE_SHIFT: f32 = 8_388_608.0;
+
+/// Whether every level is a whole number from +0 to 255: one pass that vectorises (each
+/// level's round trip through `x + 2²³` and its range or'ed together). A fraction, −0, a NaN,
+/// a negative number or one above 255 fails it.
+fn bytes(levels: &[f32]) -> bool {
+    let shift = BYTE_SHIFT.to_bits();
+    let bad = levels.iter().fold(0u32, |acc, &x| {
+        let y = x + BYTE_SHIFT;
+        acc | ((y - BYTE_SHIFT).to_bits() ^ x.to_bits()) | (y.to_bits().wrapping_sub(shift) & !0xff)
+    });
+    bad == 0
+}
+
+/// The level of a [`bytes`] image as an index.
+fn byte_of(x: f32) -> usize {
+    ((x + BYTE_SHIFT)
+        .to_bits()
+        .wrapping_sub(BYTE_SHIFT.to_bits())
+        & 0xff) as usize
+}
+
+/// The print's edges in a board image: pixels whose |∇B| (central differences, /2) exceeds a
+/// limit, compared squared; none on the image's outermost rows and columns. Tested where a
+/// profile's window lies (a few thousand pixels an image), not mapped over the whole image.
+struct PrintEdges<'a> {
+    board: &'a [f32],
+    w: usize,
+    h: usize,
+    /// The squared limit of the central differences' `gx² + gy²`.
+    limit2: f64,
+}
+
+impl PrintEdges<'_> {
+    /// Whether the pixel at `index` (row-major) is on an edge.
+    fn at(&self, index: usize) -> bool {
+        let (v, u) = (index / self.w, index % self.w);
+        if v == 0 || v + 1 >= self.h || u == 0 || u + 1 >= self.w {
+            return false;
+        }
+        let b = |i: usize| f64::from(self.board[i]);
+        let gx = b(index + 1) - b(index - 1);
+        let gy = b(index + self.w) - b(index - self.w);
+        gx * gx + gy * gy > self.limit2
+    }
 }
 
 /// Stripe centres of a scan frame; `shift_dir` is the image direction along which the stripe
@@ -377,7 +458,7 @@ fn measure<P: Level>(
     p: &Plane<'_, P>,
     along_rows: bool,
     params: &Params,
-    edge: Option<&[bool]>,
+    edge: Option<&PrintEdges<'_>>,
     local_background: Option<()>,
 ) -> std::result::Result<Centres, String> {
     let (n_lines, len) = p.lines(along_rows);
@@ -440,7 +521,7 @@ fn measure<P: Level>(
                 } else {
                     q * p.w + line
                 };
-                e[idx]
+                e.at(idx)
             });
             if touches {
                 continue;
@@ -856,6 +937,109 @@ mod tests {
                 assert_eq!((a.0, a.1.to_bits()), (b.0, b.1.to_bits()), "n {n}, w {w}");
             }
         }
+    }
+
+    #[test]
+    fn ambient_ratio_is_the_selected_median() {
+        // 8-bit images (counted), an image with a fractional level (the selection itself):
+        // to the bit the median the selection gives; too few lit pixels: none. The images of
+        // few levels have ties (equal ratios of different pairs, 20/40 = 40/80).
+        let selected = |s: &Gray, b: &Gray| {
+            let ratios: Vec<f64> = s
+                .data
+                .iter()
+                .zip(&b.data)
+                .step_by(3)
+                .filter(|(_, b)| **b > 0.1 * 255.0)
+                .map(|(s, b)| f64::from(*s) / f64::from(*b))
+                .collect();
+            (ratios.len() >= 100).then(|| percentile(ratios, 0.5))
+        };
+        let mut next = crate::solve::xorshift(9);
+        let (w, h) = (61, 37);
+        // (board levels, their step, the stripe's spread of levels, a fraction added to one)
+        for (levels, step, spread, fraction) in [
+            (256u64, 1.0f32, 256u64, 0.0f32),
+            (256, 1.0, 3, 0.0),
+            (13, 20.0, 3, 0.0),
+            (256, 1.0, 3, 0.5),
+        ] {
+            let noise: Vec<u64> = (0..2 * w * h).map(|_| next()).collect();
+            let board = Gray::from_fn(w, h, 255.0, |u, v| {
+                (noise[u + v * w] % levels) as f32 * step
+            });
+            let mut stripe = Gray::from_fn(w, h, 255.0, |u, v| {
+                let r = (noise[w * h + u + v * w] % spread) as f32;
+                if spread > 3 {
+                    r
+                } else {
+                    (board.at(u, v) * 0.5).floor() + r
+                }
+            });
+            stripe.data[42] += fraction;
+            let want = selected(&stripe, &board);
+            assert!(want.is_some());
+            let got = ambient_ratio(&stripe, &board);
+            assert_eq!(
+                got.map(f64::to_bits),
+                want.map(f64::to_bits),
+                "{levels} {fraction}"
+            );
+        }
+        // Whole levels to 255 are bytes; anything else is not, wherever it is.
+        let levels: Vec<f32> = (0..=255).map(|x| x as f32).collect();
+        assert!(bytes(&levels));
+        assert_eq!(byte_of(levels[200]), 200);
+        for bad in [0.5, -0.0, f32::NAN, f32::INFINITY, -1.0, 256.0, 1e9] {
+            for at in [0, 77, 255] {
+                let mut l = levels.clone();
+                l[at] = bad;
+                assert!(!bytes(&l), "{bad} at {at}");
+            }
+        }
+        // A board lit at fewer than 100 sampled pixels.
+        let dark = Gray::from_fn(
+            w,
+            h,
+            255.0,
+            |u, v| if u + v * w < 200 { 200.0 } else { 5.0 },
+        );
+        assert_eq!(ambient_ratio(&dark, &dark), None);
+        assert_eq!(selected(&dark, &dark), None);
+    }
+
+    #[test]
+    fn print_edges_are_the_gradient_map() {
+        // The edge test at a pixel is the whole-image map's value there: |∇B|² above the
+        // limit inside, never on the outermost rows and columns; tried on every pixel.
+        let (w, h) = (23, 17);
+        let mut next = crate::solve::xorshift(3);
+        let board: Vec<f32> = (0..w * h).map(|_| (next() % 256) as f32).collect();
+        let limit2 = 90.0f64 * 90.0;
+        let edges = PrintEdges {
+            board: &board,
+            w,
+            h,
+            limit2,
+        };
+        let mut found = 0;
+        for v in 0..h {
+            for u in 0..w {
+                let inside = v > 0 && v + 1 < h && u > 0 && u + 1 < w;
+                let want = inside && {
+                    let b = |u: usize, v: usize| f64::from(board[v * w + u]);
+                    let (gx, gy) = (b(u + 1, v) - b(u - 1, v), b(u, v + 1) - b(u, v - 1));
+                    gx * gx + gy * gy > limit2
+                };
+                assert_eq!(edges.at(v * w + u), want, "({u}, {v})");
+                found += usize::from(want);
+            }
+        }
+        // Both answers occur: the test tells the two apart.
+        assert!(
+            found > 20 && found < (w - 2) * (h - 2) - 20,
+            "{found} edges"
+        );
     }
 
     #[test]
