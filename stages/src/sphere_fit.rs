@@ -820,7 +820,7 @@ fn gauss_newton(
 }
 
 /// How the fitted sphere moves with the calibration: `G = ∂(centre, radius)/∂θ` (4 × p) for
-/// the points of `obs` under `model` (the calibration θ, [`cloud::PointModel`]), from each
+/// the points of `obs` under `model` (the calibration θ, [`crate::cloud::PointModel`]), from each
 /// point's derivatives in closed form and the linearised geometric fit, and `(JᵀJ)⁻¹` of the
 /// fit (4 × 4), so that `Cov(centre, radius) = G·Σθ·Gᵀ + σ²·(JᵀJ)⁻¹` for point noise σ along
 /// the radius. A point whose ray misses the plane at θ makes both NaN.
