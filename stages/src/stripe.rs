@@ -178,27 +178,25 @@ pub fn extract_on_board(
 fn ambient_ratio(stripe: &Gray, board: &Gray) -> Option<f64> {
     let lit = |b: f32| b > 0.1 * board.max_level;
     let samples = || stripe.data.iter().zip(&board.data).step_by(3);
+    let ratio = |s: f32, b: f32| f64::from(s) / f64::from(b);
     let counted = board.max_level <= 255.0
         && stripe.max_level <= 255.0
         && bytes(&board.data)
         && bytes(&stripe.data);
-    let mut counts = vec![0u32; 256 * 256];
-    let mut n = 0usize;
-    if counted {
-        for (&s, &b) in samples() {
-            if lit(b) {
-                counts[(byte_of(s) << 8 | byte_of(b)) & 0xffff] += 1;
-                n += 1;
-            }
-        }
-    }
-    let ratio = |s: f32, b: f32| f64::from(s) / f64::from(b);
     if !counted {
         let ratios: Vec<f64> = samples()
             .filter(|(_, b)| lit(**b))
             .map(|(s, b)| ratio(*s, *b))
             .collect();
         return (ratios.len() >= 100).then(|| percentile(ratios, 0.5));
+    }
+    let mut counts = vec![0u32; 256 * 256];
+    let mut n = 0usize;
+    for (&s, &b) in samples() {
+        if lit(b) {
+            counts[(byte_of(s) << 8 | byte_of(b)) & 0xffff] += 1;
+            n += 1;
+        }
     }
     if n < 100 {
         return None;
