@@ -309,15 +309,45 @@ fn components(fg: &[bool], w: usize, h: usize) -> Vec<Component> {
 
 /// The integral image of `ink` (`w × h`), `(w + 1) × (h + 1)` with a zero first row and
 /// column: entry `(v, u)` is the sum over rows `< v` and columns `< u`.
+///
+/// Entry `(v + 1, u + 1)` is entry `(v, u + 1)` plus the running sum of ink's row `v` to `u`.
+/// That running sum is a chain of additions, each waiting for the one before: one row at a
+/// time, the adder idles for most of its latency. Four rows are run side by side, each with
+/// its own sum (four independent chains); every entry is the same two operands added, so the
+/// image is the same to the bit as row by row.
 fn integral_image(ink: &[f64], w: usize, h: usize) -> Vec<f64> {
+    const ROWS: usize = 4;
     let stride = w + 1;
     let mut integral = vec![0.0f64; stride * (h + 1)];
     if w == 0 {
         return integral;
     }
-    // Row v + 1 from row v and the running sum of ink's row v, on zipped slices (no index
-    // checks in the loop); the sums are the same, in the same order.
-    for (v, ink_row) in ink.chunks_exact(w).enumerate().take(h) {
+    let mut v = 0;
+    for quad in ink.chunks_exact(ROWS * w).take(h / ROWS) {
+        let (done, rest) = integral.split_at_mut((v + 1) * stride);
+        let above = &done[v * stride + 1..(v + 1) * stride];
+        let (o0, rest) = rest.split_at_mut(stride);
+        let (o1, rest) = rest.split_at_mut(stride);
+        let (o2, o3) = rest.split_at_mut(stride);
+        let (o0, o1, o2, o3) = (&mut o0[1..], &mut o1[1..], &mut o2[1..], &mut o3[1..stride]);
+        let (x0, rest) = quad.split_at(w);
+        let (x1, rest) = rest.split_at(w);
+        let (x2, x3) = rest.split_at(w);
+        let mut run = [0.0f64; ROWS];
+        for u in 0..w {
+            run[0] += x0[u];
+            o0[u] = above[u] + run[0];
+            run[1] += x1[u];
+            o1[u] = o0[u] + run[1];
+            run[2] += x2[u];
+            o2[u] = o1[u] + run[2];
+            run[3] += x3[u];
+            o3[u] = o2[u] + run[3];
+        }
+        v += ROWS;
+    }
+    // The last rows (fewer than four), one at a time, on zipped slices.
+    for (v, ink_row) in ink.chunks_exact(w).enumerate().take(h).skip(v) {
         let (done, rest) = integral.split_at_mut((v + 1) * stride);
         let above = &done[v * stride + 1..];
         let mut row = 0.0;
@@ -976,6 +1006,49 @@ mod tests {
         let spiral = components(&fg, w, h);
         assert_eq!(spiral.len(), 1);
         assert_eq!(spiral, components_by_flood_fill(&fg, w, h));
+    }
+
+    #[test]
+    fn integral_image_is_the_row_by_row_sums_to_the_bit() {
+        // Four rows side by side against one row at a time, on fractional values (whose sums
+        // round, so an addition in another order would show) and on heights that leave 0 to 3
+        // rows over.
+        fn by_rows(ink: &[f64], w: usize, h: usize) -> Vec<f64> {
+            let stride = w + 1;
+            let mut integral = vec![0.0f64; stride * (h + 1)];
+            for v in 0..h {
+                let mut row = 0.0;
+                for u in 0..w {
+                    row += ink[v * w + u];
+                    integral[(v + 1) * stride + u + 1] = integral[v * stride + u + 1] + row;
+                }
+            }
+            integral
+        }
+        let mut state = 11u64;
+        for (w, h) in [
+            (1, 1),
+            (3, 4),
+            (5, 5),
+            (7, 6),
+            (13, 7),
+            (40, 33),
+            (0, 9),
+            (9, 0),
+        ] {
+            let ink: Vec<f64> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    (state >> 11) as f64 / (1u64 << 53) as f64 * 255.0
+                })
+                .collect();
+            let got = integral_image(&ink, w, h);
+            let want = by_rows(&ink, w, h);
+            assert_eq!(got.len(), want.len(), "{w} × {h}");
+            for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "{w} × {h}, entry {i}");
+            }
+        }
     }
 
     #[test]
