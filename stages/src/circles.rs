@@ -673,6 +673,60 @@ impl Level {
     }
 }
 
+/// A window pixel in the ring ([`Ellipse::window_flags`]): inside the outer ellipse, outside
+/// the inner one.
+const RING: u8 = 1;
+/// A window pixel inside the inner ellipse (the dilated blob).
+const WITHIN: u8 = 3;
+
+/// A blob's ellipse: centre `c`, unit axes `e1` and `e2`, semi-axes `a` and `b` (px).
+struct Ellipse {
+    c: Vector2<f64>,
+    e1: [f64; 2],
+    e2: [f64; 2],
+    a: f64,
+    b: f64,
+}
+
+impl Ellipse {
+    /// Each pixel of the window `cols × rows`, row by row: [`WITHIN`] the ellipse grown by
+    /// `inner` px on each semi-axis, in the [`RING`] out to `outer` (≥ `inner`), or 0 outside.
+    /// Pixel `p` is inside the ellipse grown by `g` when `x² + y² ≤ 1` for
+    /// `x = (p − c)·e1 / (a + g)` and `y = (p − c)·e2 / (b + g)`. A row's pixels are tested in
+    /// one loop without branches, whose four divisions a pixel run in vector lanes (where the
+    /// tests one pixel at a time skipped the inner one outside the outer ellipse, and branched).
+    /// The tests round as those did: `u as f64 − c.x` is the same once a column, and a
+    /// two-component dot product is nalgebra's two products and one sum.
+    fn window_flags(
+        &self,
+        cols: std::ops::RangeInclusive<usize>,
+        rows: std::ops::RangeInclusive<usize>,
+        inner: f64,
+        outer: f64,
+    ) -> Vec<u8> {
+        let dxs: Vec<f64> = cols.map(|u| u as f64 - self.c.x).collect();
+        let (a_in, b_in, a_out, b_out) = (
+            self.a + inner,
+            self.b + inner,
+            self.a + outer,
+            self.b + outer,
+        );
+        let ([e1x, e1y], [e2x, e2y]) = (self.e1, self.e2);
+        let mut flags = Vec::with_capacity(dxs.len() * rows.clone().count());
+        for v in rows {
+            let dy = v as f64 - self.c.y;
+            flags.extend(dxs.iter().map(|&dx| {
+                let (d1, d2) = (dx * e1x + dy * e1y, dx * e2x + dy * e2y);
+                let (xo, yo, xi, yi) = (d1 / a_out, d2 / b_out, d1 / a_in, d2 / b_in);
+                let out = xo * xo + yo * yo <= 1.0;
+                let within = out & (xi * xi + yi * yi <= 1.0);
+                u8::from(out) | u8::from(within) << 1
+            }));
+        }
+        flags
+    }
+}
+
 /// The gravity centroid of a blob.
 fn gravity_centroid(
     ink: &[f64],
@@ -699,28 +753,25 @@ fn gravity_centroid(
     if u0 < 0.0 || v0 < 0.0 || u1 >= w as f64 || v1 >= h as f64 {
         return None;
     }
-    let inside = |p: Vector2<f64>, grow: f64| {
-        let d = p - c;
-        let x = d.dot(&e1) / (a + grow);
-        let y = d.dot(&e2) / (b + grow);
-        x * x + y * y <= 1.0
-    };
     // Background plane from the ring, fitted to the ink (circles bright): dark intrusions of
     // neighbouring circles are bright in ink and are dropped above the ring's median.
-    // Which pixels of the window lie in the dilated ellipse, kept for the weights below. A
-    // pixel outside the ring's outer ellipse is outside the inner one too (each step of the
-    // test is monotonic in `grow`, rounding included), so that one test decides both.
+    // Which pixels of the window lie in the dilated ellipse, kept for the weights below.
+    let ellipse = Ellipse {
+        c,
+        e1: [e1.x, e1.y],
+        e2: [e2.x, e2.y],
+        a,
+        b,
+    };
+    let (cols, rows) = (u0 as usize..=u1 as usize, v0 as usize..=v1 as usize);
+    let flags = ellipse.window_flags(cols.clone(), rows.clone(), m, m + ring);
     let mut ring_px = Vec::new();
-    let mut in_window = Vec::new();
-    for v in v0 as usize..=v1 as usize {
-        for u in u0 as usize..=u1 as usize {
-            let p = Vector2::new(u as f64, v as f64);
-            let outer = inside(p, m + ring);
-            let within = outer && inside(p, m);
-            if outer && !within {
-                ring_px.push((p, ink[v * w + u]));
+    let mut window = flags.iter();
+    for v in rows.clone() {
+        for u in cols.clone() {
+            if window.next() == Some(&RING) {
+                ring_px.push((Vector2::new(u as f64, v as f64), ink[v * w + u]));
             }
-            in_window.push(within);
         }
     }
     if ring_px.len() < 8 {
@@ -743,11 +794,11 @@ fn gravity_centroid(
     let plane = ata.try_inverse()? * atb;
     // Contrast weights over the dilated ellipse.
     let (mut sw, mut su, mut sv) = (0.0, 0.0, 0.0);
-    let mut within = in_window.iter();
-    for v in v0 as usize..=v1 as usize {
-        for u in u0 as usize..=u1 as usize {
+    let mut window = flags.iter();
+    for v in rows {
+        for u in cols.clone() {
             let p = Vector2::new(u as f64, v as f64);
-            if within.next() != Some(&true) {
+            if window.next() != Some(&WITHIN) {
                 continue;
             }
             let bg = plane.x + plane.y * (p.x - c.x) + plane.z * (p.y - c.y);
@@ -1006,6 +1057,57 @@ mod tests {
         let spiral = components(&fg, w, h);
         assert_eq!(spiral.len(), 1);
         assert_eq!(spiral, components_by_flood_fill(&fg, w, h));
+    }
+
+    #[test]
+    fn window_flags_are_the_pixel_by_pixel_tests() {
+        // The vectorised flags against each pixel's two tests as the detector made them, on
+        // nalgebra's types: tilted, elongated and round ellipses, centres off the pixel grid.
+        let mut next = crate::solve::xorshift(5);
+        let mut unit = move || (next() >> 11) as f64 / (1u64 << 53) as f64;
+        for _ in 0..40 {
+            let angle = std::f64::consts::PI * unit();
+            let (e1, e2) = (
+                Vector2::new(angle.cos(), angle.sin()),
+                Vector2::new(-angle.sin(), angle.cos()),
+            );
+            let (a, b) = (2.0 + 10.0 * unit(), 2.0 + 10.0 * unit());
+            let c = Vector2::new(30.0 + unit(), 30.0 + unit());
+            let (inner, outer) = (1.5 * unit(), 1.5 + 3.0 * unit());
+            let inside = |p: Vector2<f64>, grow: f64| {
+                let d = p - c;
+                let x = d.dot(&e1) / (a + grow);
+                let y = d.dot(&e2) / (b + grow);
+                x * x + y * y <= 1.0
+            };
+            let ellipse = Ellipse {
+                c,
+                e1: [e1.x, e1.y],
+                e2: [e2.x, e2.y],
+                a,
+                b,
+            };
+            let (cols, rows) = (10..=50, 12..=49);
+            let flags = ellipse.window_flags(cols.clone(), rows.clone(), inner, outer);
+            let mut got = flags.iter();
+            let (mut ring, mut within) = (0, 0);
+            for v in rows.clone() {
+                for u in cols.clone() {
+                    let p = Vector2::new(u as f64, v as f64);
+                    let out = inside(p, outer);
+                    let want = match (out, out && inside(p, inner)) {
+                        (true, true) => WITHIN,
+                        (true, false) => RING,
+                        _ => 0,
+                    };
+                    ring += usize::from(want == RING);
+                    within += usize::from(want == WITHIN);
+                    assert_eq!(got.next(), Some(&want), "({u}, {v})");
+                }
+            }
+            assert!(ring > 0 && within > 0, "the window holds both");
+            assert_eq!(got.next(), None);
+        }
     }
 
     #[test]
