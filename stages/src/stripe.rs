@@ -117,11 +117,16 @@ impl<P: Level> Plane<'_, P> {
 }
 
 fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
+    percentile_in(&mut v, p)
+}
+
+/// [`percentile`] of values in a buffer the caller keeps (which is left reordered).
+fn percentile_in(v: &mut [f64], p: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
     let k = ((v.len() - 1) as f64 * p).round() as usize;
-    crate::solve::order_statistic(&mut v, k).unwrap_or(0.0)
+    crate::solve::order_statistic(v, k).unwrap_or(0.0)
 }
 
 /// Stripe centres of a calibration pose, from its stripe image and its board image.
@@ -655,6 +660,7 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
     // Each profile's log mass, once: a profile is in up to 13 fits.
     let ln_mass: Vec<f64> = profiles.iter().map(|q| q.mass.max(1e-9).ln()).collect();
     let mut near: Vec<usize> = Vec::with_capacity(2 * reach + 1);
+    let mut vars: Vec<f64> = Vec::with_capacity(2 * reach + 1);
     let fits: Vec<Option<Local>> = profiles
         .iter()
         .enumerate()
@@ -684,7 +690,7 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
             let mut ata = nalgebra::Matrix3::<f64>::zeros();
             let mut atb = nalgebra::Vector3::<f64>::zeros();
             let (mut sdd, mut sd, mut sl, mut sdl, mut n) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            let mut vars = Vec::with_capacity(near.len());
+            vars.clear();
             for &k in &near {
                 let q = &profiles[k];
                 let d = q.line as f64 - p.line as f64;
@@ -718,7 +724,7 @@ fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) -> Vec<Profil
                 slope,
                 curv,
                 dlna,
-                var: percentile(vars, 0.5),
+                var: percentile_in(&mut vars, 0.5),
                 fit_rms,
             })
         })
