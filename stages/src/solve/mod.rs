@@ -24,17 +24,18 @@ pub fn order_statistic(v: &mut [f64], k: usize) -> Option<f64> {
     if k >= n {
         return None;
     }
-    // A percentile near either end (the detectors' 1%, 99% and 99.95%) of many values: the
-    // few values beyond it, kept in a heap.
-    let beyond = k.min(n - 1 - k);
-    if n >= TAIL_MIN_LEN && beyond <= n / TAIL_FRACTION {
-        return Some(tail_order_statistic(v, k));
-    }
-    // Whole grey levels or their differences (a scan frame's noise): counted, not moved.
+    // Whole grey levels or their differences (a scan frame's noise, a board image's levels):
+    // counted, not moved, at any rank.
     if n >= TAIL_MIN_LEN
         && let Some(x) = counted_order_statistic(v, k)
     {
         return Some(x);
+    }
+    // A percentile near either end (the detectors' 1%, 99% and 99.95%) of many values of any
+    // kind: the few values beyond it, kept in a heap.
+    let beyond = k.min(n - 1 - k);
+    if n >= TAIL_MIN_LEN && beyond <= n / TAIL_FRACTION {
+        return Some(tail_order_statistic(v, k));
     }
     // Many values of any kind (a difference of floats): bracketed from a sample first.
     if n >= TAIL_MIN_LEN
@@ -42,8 +43,29 @@ pub fn order_statistic(v: &mut [f64], k: usize) -> Option<f64> {
     {
         return Some(x);
     }
+    if n <= SMALL_LEN {
+        return Some(small_order_statistic(v, k));
+    }
     let (_, x, _) = v.select_nth_unstable_by(k, f64::total_cmp);
     Some(*x)
+}
+
+/// [`order_statistic`] sorts up to this many values' keys on the stack.
+const SMALL_LEN: usize = 32;
+
+/// The `k`-th smallest of at most [`SMALL_LEN`] values: their `total_cmp` keys sorted as
+/// integers. A selection among a dozen values (a scan profile's neighbours' variances, one
+/// median a profile) sorts them by insertion, a branch a comparison that goes either way;
+/// the standard library sorts small integer slices with sorting networks, which do not branch
+/// on the data. The keys are `total_cmp`'s order, so the value is the selection's to the bit.
+fn small_order_statistic(v: &[f64], k: usize) -> f64 {
+    let mut keys = [0i64; SMALL_LEN];
+    let keys = &mut keys[..v.len()];
+    for (key, &x) in keys.iter_mut().zip(v) {
+        *key = total_key(x.to_bits() as i64);
+    }
+    keys.sort_unstable();
+    f64::from_bits(total_key(keys[k]) as u64)
 }
 
 /// The `k`-th smallest of `v` from a bracket (Floyd and Rivest's idea): the keys of an evenly
@@ -76,15 +98,24 @@ fn bracketed_order_statistic(v: &[f64], k: usize) -> Option<f64> {
     } else {
         i64::MAX
     };
+    // One pass: the count below the bracket and the values inside it, in order. Which side
+    // of the bounds a value falls is a coin toss near them, so the pass does not branch on it:
+    // each run of 64 values is written to a buffer as it comes, a value's slot kept (the
+    // count moved past it) only when it is inside, and the kept ones appended.
+    const RUN: usize = 64;
     let mut below = 0usize;
     let mut inside: Vec<f64> = Vec::with_capacity(4 * (margin as usize + 1) * every);
-    for &x in v {
-        let q = key(x);
-        if q < lo {
-            below += 1;
-        } else if q <= hi {
-            inside.push(x);
+    let mut kept = [0.0f64; RUN];
+    for run in v.chunks(RUN) {
+        let mut n_kept = 0usize;
+        for &x in run {
+            let q = key(x);
+            below += usize::from(q < lo);
+            // At most the values before this one were kept: the slot is in the buffer.
+            kept[n_kept] = x;
+            n_kept += usize::from((q >= lo) & (q <= hi));
         }
+        inside.extend_from_slice(&kept[..n_kept]);
     }
     if k < below || k - below >= inside.len() {
         return None;
@@ -128,15 +159,27 @@ fn counted_order_statistic(v: &[f64], k: usize) -> Option<f64> {
     if bins > v.len() {
         return None;
     }
-    let mut counts = vec![0u32; bins];
-    for &x in v {
+    // Four counts a value, one for each of four consecutive positions: where values repeat (a
+    // frame's noise differences are mostly a few small numbers) each increment of a single
+    // count would wait for the one before it on the same memory.
+    let mut counts = vec![[0u32; 4]; bins];
+    let mut count = |lane: usize, x: f64| {
         if let Some(c) = usize::try_from(key(x)).ok().and_then(|i| counts.get_mut(i)) {
-            *c += 1;
+            c[lane] += 1;
+        }
+    };
+    let mut quads = v.chunks_exact(4);
+    for quad in &mut quads {
+        for (lane, &x) in quad.iter().enumerate() {
+            count(lane, x);
         }
     }
+    for &x in quads.remainder() {
+        count(0, x);
+    }
     let mut below = 0usize;
-    for (value, &c) in counts.iter().enumerate() {
-        below += c as usize;
+    for (value, c) in counts.iter().enumerate() {
+        below += c.iter().map(|&n| n as usize).sum::<usize>();
         if below > k {
             return Some(value as f64);
         }
@@ -344,7 +387,8 @@ mod tests {
         // selection gives; anything else (a fraction, −0, a NaN, a negative or too large a
         // value, in the first block or the last) refused by the count and still selected.
         let mut next = xorshift(11);
-        let n = 9_000;
+        // Not a multiple of the four counts a value: the last value is counted on its own.
+        let n = 9_001;
         let levels: Vec<f64> = (0..n).map(|_| (next() % 256) as f64).collect();
         let few: Vec<f64> = (0..n).map(|_| (next() % 3) as f64).collect();
         let wide: Vec<f64> = (0..n).map(|_| (next() % (n as u64 / 2)) as f64).collect();
@@ -377,6 +421,40 @@ mod tests {
                 let want = *data.clone().select_nth_unstable_by(n / 2, f64::total_cmp).1;
                 let got = order_statistic(&mut data, n / 2).expect("k in range");
                 assert_eq!(got.to_bits(), want.to_bits(), "{bad} at {at}");
+            }
+        }
+    }
+
+    #[test]
+    fn small_selection_is_the_selected_value() {
+        // Every rank of every length up to the sorted keys' limit, on values with ties, ±0,
+        // NaNs of both signs and infinities: to the bit what a full selection gives.
+        let mut next = xorshift(43);
+        let pool = [
+            0.0,
+            -0.0,
+            1.5,
+            -1.5,
+            2.0,
+            f64::NAN,
+            -f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e-310,
+        ];
+        for n in 1..=SMALL_LEN {
+            for _ in 0..20 {
+                let data: Vec<f64> = (0..n)
+                    .map(|_| match next() % 3 {
+                        0 => pool[(next() % pool.len() as u64) as usize],
+                        _ => (next() % 1000) as f64 * 0.37 - 150.0,
+                    })
+                    .collect();
+                for k in 0..n {
+                    let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
+                    let got = order_statistic(&mut data.clone(), k).expect("k in range");
+                    assert_eq!(got.to_bits(), want.to_bits(), "n {n}, k {k}");
+                }
             }
         }
     }
