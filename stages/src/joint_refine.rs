@@ -463,23 +463,31 @@ impl Problem<'_> {
         f(cell.insert(PoseJacobian { key, pose, d_delta }))
     }
 
-    /// View `v`'s [`StripeLine`] on dual numbers at `x`: `f`'s, computed once for all of the
-    /// view's stripe points while the pose's and the plane's parameters stay as they are.
-    fn with_stripe_line(
+    /// `with` applied to view `v`'s [`StripeLine`] on dual numbers at `x`, which `make` gives
+    /// once for all of the view's stripe points while the pose's and the plane's parameters
+    /// stay as they are; `None` where there is no line. The line is lent where it is kept, not
+    /// copied out: on 17 dual slots it is 1.7 kB, and a linearisation reads it once for each
+    /// of a session's thousands of stripe points.
+    fn with_stripe_line<R>(
         &self,
         x: &[f64],
         v: usize,
-        f: impl FnOnce() -> Option<StripeLine<D>>,
-    ) -> Option<StripeLine<D>> {
+        make: impl FnOnce() -> Option<StripeLine<D>>,
+        with: impl FnOnce(&StripeLine<D>) -> Option<R>,
+    ) -> Option<R> {
         let mut key = [0.0; 3 * POSE_LEN + 3];
         key[..3 * POSE_LEN].copy_from_slice(&self.pose_key(x, v));
         let o = self.layout.plane();
         key[3 * POSE_LEN..].copy_from_slice(&x[o..o + 3]);
         let mut cell = self.stripe_line[v].borrow_mut();
         if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, &key)) {
-            return c.line;
+            return c.line.as_ref().and_then(with);
         }
-        cell.insert(StripeLineAt { key, line: f() }).line
+        let line = make();
+        cell.insert(StripeLineAt { key, line })
+            .line
+            .as_ref()
+            .and_then(with)
     }
 
     /// Weak priors at the written table on the θ0 corrections that are estimated (not
@@ -790,7 +798,7 @@ impl Residuals for Problem<'_> {
                         }),
                     });
                     let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
-                    let line = self.with_stripe_line(x, v, || {
+                    let make = || {
                         let o = self.layout.plane();
                         let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
                         let normal = self.np.normal_model(ab[0], ab[1]);
@@ -799,8 +807,10 @@ impl Residuals for Problem<'_> {
                         let m = moved(&(pose.rotation * Vector3::z()), false);
                         let t = moved(&pose.translation.vector, true);
                         StripeLine::new(m, t, normal, d_mm)
-                    })?;
-                    stripe_residual_dual(&key, &line, q, ray)
+                    };
+                    self.with_stripe_line(x, v, make, |line| {
+                        stripe_residual_dual(&key, line, q, ray)
+                    })
                 });
                 (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
             }
@@ -817,20 +827,26 @@ impl Residuals for Problem<'_> {
             jac.fill(0.0);
             return true;
         };
+        // The block's parameters are the camera's, the pose's dependencies, then the plane's:
+        // each range filled by its own loop (one loop testing which range each is in took a
+        // mispredicted branch at every boundary, a few a residual).
         let n_pose = self.pose_deps[v].len();
+        let cam_end = CAMERA_LEN.min(params.len());
+        let pose_end = (CAMERA_LEN + n_pose).min(params.len());
         self.with_pose_jacobian(x, v, |pj| {
             for (i, val) in values[..len].iter().enumerate() {
                 r[i] = val.v / sigma;
                 let g = val.d.map(|x| x / sigma);
-                for kk in 0..params.len() {
-                    jac[kk * n_res + i] = if kk < CAMERA_LEN {
-                        g[SEED_CAM + kk]
-                    } else if kk < CAMERA_LEN + n_pose {
-                        let c = kk - CAMERA_LEN;
-                        (0..6).map(|l| g[SEED_OMEGA + l] * pj.d_delta[l][c]).sum()
-                    } else {
-                        g[SEED_PLANE + kk - CAMERA_LEN - n_pose]
-                    };
+                for kk in 0..cam_end {
+                    jac[kk * n_res + i] = g[SEED_CAM + kk];
+                }
+                for kk in cam_end..pose_end {
+                    let c = kk - CAMERA_LEN;
+                    jac[kk * n_res + i] =
+                        (0..6).map(|l| g[SEED_OMEGA + l] * pj.d_delta[l][c]).sum();
+                }
+                for kk in pose_end..params.len() {
+                    jac[kk * n_res + i] = g[SEED_PLANE + kk - CAMERA_LEN - n_pose];
                 }
             }
         });
