@@ -168,18 +168,19 @@ fn linearise(
     let mut exact: Vec<f64> = Vec::new();
     // The previous block's parameters: most blocks read the same ones as the block before
     // (a view's circles, a session's stripe samples), whose free slots are then known, and
-    // whose exact Jacobian is then the batch's row as it stands when every one is free.
-    let mut last_params: Vec<usize> = Vec::new();
+    // whose exact Jacobian is then the batch's row as it stands when every one is free. Most
+    // problems lend every such block the same list, which is then known to be the same
+    // without reading it.
+    let mut last_params: &[usize] = &[];
     let mut all_free = false;
     for b in 0..problem.n_blocks() {
         let m = problem.block_len(b);
         r0.resize(m, 0.0);
         rp.resize(m, 0.0);
         let params = problem.block_params(b);
-        let same_params = params == last_params.as_slice();
+        let same_params = std::ptr::eq(params, last_params) || params == last_params;
         if !same_params {
-            last_params.clear();
-            last_params.extend_from_slice(params);
+            last_params = params;
             cols.clear();
             cols.extend(params.iter().map(|&j| slot[j]).filter(|&s| s != usize::MAX));
             all_free = cols.len() == params.len();
@@ -248,6 +249,12 @@ impl Batch {
     /// Adds one block: `m` residuals `r`, its Jacobian `jac` column after column (`m` values
     /// each) over the free slots `cols`.
     /// `same_cols` says that `cols` are the previous block's (which the batch holds, then).
+    ///
+    /// Inlined into the linearisation's loop, where a block of one residual (a sphere fit's
+    /// point, a stripe sample) costs a few dozen instructions; its values are pushed one by
+    /// one into room the batch keeps for a whole stack (a slice copy of four values was a call
+    /// to `memcpy`).
+    #[inline]
     fn push(
         &mut self,
         sums: &mut Sums,
@@ -259,12 +266,13 @@ impl Batch {
     ) {
         let other = !same_cols && cols != self.cols.as_slice();
         if other || self.res.len() + m > BATCH_ROWS {
-            self.flush(sums);
-            self.cols.clear();
-            self.cols.extend_from_slice(cols);
+            self.restart(sums, cols);
         }
         if m == 1 {
-            self.rows.extend_from_slice(jac);
+            for &value in jac {
+                self.rows.push(value);
+            }
+            self.res.extend(r.first());
         } else {
             let k = cols.len();
             let at = self.rows.len();
@@ -274,8 +282,19 @@ impl Batch {
                     self.rows[at + i * k + a] = value;
                 }
             }
+            self.res.extend_from_slice(r);
         }
-        self.res.extend_from_slice(r);
+    }
+
+    /// Flushes the stack and starts the next over the free slots `cols`, with room for a
+    /// whole stack of them.
+    #[inline(never)]
+    fn restart(&mut self, sums: &mut Sums, cols: &[usize]) {
+        self.flush(sums);
+        self.cols.clear();
+        self.cols.extend_from_slice(cols);
+        self.rows.reserve(BATCH_ROWS * cols.len());
+        self.res.reserve(BATCH_ROWS);
     }
 
     /// Adds the stack to `sums` ([`Sums::add`]) and empties it.
