@@ -439,6 +439,31 @@ mod tests {
     }
 
     #[test]
+    fn the_sphere_sensitivity_leaves_out_an_observation_without_a_point() {
+        // Far left of the image the ray meets the plane behind the camera: no point, no
+        // Jacobian. The sphere's response to the calibration is then that of the other
+        // observations, to the bit, and finite (it was NaN throughout).
+        let (camera, x, normal, d, obs) = scene();
+        let model = PointModel::new(&x, &normal, &theta(&camera, d)).expect("zero perturbations");
+        let lost = Observed {
+            pixel: Vector2::new(-1500.0, 280.0),
+            pose_base_flange: obs[0].pose_base_flange,
+        };
+        assert!(model.point_jacobian(&lost).is_none());
+        let points = points_at(&obs, &x, &normal, &theta(&camera, d));
+        let n = points.len() as f64;
+        let centre = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n)
+            + Vector3::new(0.0, 0.0, 25.0);
+        let mut with_lost = obs.clone();
+        with_lost.insert(40, lost);
+        let (g, cov) = crate::sphere_fit::sensitivity(&model, &with_lost, &centre).expect("fits");
+        let (g0, cov0) = crate::sphere_fit::sensitivity(&model, &obs, &centre).expect("fits");
+        assert!(g.iter().chain(cov.iter()).all(|v| v.is_finite()));
+        assert_eq!(g, g0);
+        assert_eq!(cov, cov0);
+    }
+
+    #[test]
     fn a_ray_that_misses_the_plane_has_no_point() {
         let (camera, x, _, d, obs) = scene();
         // A plane z = −320 mm, behind the camera: s < 0 for every ray.

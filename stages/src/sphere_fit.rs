@@ -823,28 +823,30 @@ fn gauss_newton(
 /// the points of `obs` under `model` (the calibration θ, [`crate::cloud::PointModel`]), from each
 /// point's derivatives in closed form and the linearised geometric fit, and `(JᵀJ)⁻¹` of the
 /// fit (4 × 4), so that `Cov(centre, radius) = G·Σθ·Gᵀ + σ²·(JᵀJ)⁻¹` for point noise σ along
-/// the radius. A point whose ray misses the plane at θ makes both NaN.
+/// the radius.
+///
+/// An observation with no point at θ (its ray misses the laser plane, or its pixel cannot be
+/// undistorted) is left out of both. Its row used to be NaN, which made every entry of `G`
+/// NaN; the uncertainty's `max(0.0)` then turned the calibration's share into nothing, and the
+/// sphere's standard deviations were reported without it.
 pub fn sensitivity(
     model: &crate::cloud::PointModel,
     obs: &[crate::cloud::Observed],
     center: &Point3<f64>,
 ) -> Option<(DMatrix<f64>, DMatrix<f64>)> {
-    let n = obs.len();
-    let mut normals = Vec::with_capacity(n);
-    let mut dr = DMatrix::zeros(n, crate::cloud::THETA_LEN);
-    for (k, o) in obs.iter().enumerate() {
-        match model.point_jacobian(o) {
-            Some((p, jac)) => {
-                let u = (p - center).normalize();
-                dr.row_mut(k).copy_from(&(u.transpose() * jac));
-                normals.push(u);
-            }
-            None => {
-                dr.row_mut(k).fill(f64::NAN);
-                normals.push(Vector3::repeat(f64::NAN));
-            }
-        }
+    let rows: Vec<(Vector3<f64>, _)> = obs
+        .iter()
+        .filter_map(|o| {
+            let (p, jac) = model.point_jacobian(o)?;
+            let u = (p - center).normalize();
+            Some((u, u.transpose() * jac))
+        })
+        .collect();
+    let mut dr = DMatrix::zeros(rows.len(), crate::cloud::THETA_LEN);
+    for (k, (_, row)) in rows.iter().enumerate() {
+        dr.row_mut(k).copy_from(row);
     }
+    let normals: Vec<Vector3<f64>> = rows.iter().map(|(u, _)| *u).collect();
     response(&normals, &dr)
 }
 
