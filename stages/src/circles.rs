@@ -371,19 +371,7 @@ fn foreground(
     h: usize,
     half: usize,
     tau: f64,
-) -> Vec<bool> = foreground_body;
-}
-
-/// [`foreground`] itself, inlined into each instruction set's version.
-#[inline(always)]
-fn foreground_body(
-    ink: &[f64],
-    integral: &[f64],
-    w: usize,
-    h: usize,
-    half: usize,
-    tau: f64,
-) -> Vec<bool> {
+) -> Vec<bool> as foreground_body {
     let mut fg = vec![false; w * h];
     let stride = w + 1;
     for ((v, fg_row), ink_row) in fg.chunks_exact_mut(w).enumerate().zip(ink.chunks_exact(w)) {
@@ -421,6 +409,7 @@ fn foreground_body(
         }
     }
     fg
+}
 }
 
 /// Lattice coordinates (i, j) → blob index.

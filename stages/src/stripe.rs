@@ -352,12 +352,7 @@ crate::cpu::avx2_dispatch! {
 /// sign of a zero included), as a scan that keeps the first of equals would.
 ///
 /// Run compiled for AVX2 where the CPU has it ([`crate::cpu`]): the same result to the bit.
-fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) = ridge_body;
-}
-
-/// [`ridge`] itself, inlined into each instruction set's version.
-#[inline(always)]
-fn ridge_body<P: Level>(line: &[P], w: usize) -> (usize, f64) {
+fn ridge<P: Level>(line: &[P], w: usize) -> (usize, f64) as ridge_body {
     const LANES: usize = 8;
     let none = (0usize, f64::MIN);
     let n = line.len();
@@ -415,6 +410,7 @@ fn ridge_body<P: Level>(line: &[P], w: usize) -> (usize, f64) {
         Some((k, v)) if v.into() > f64::MIN => (k + w, v.into()),
         _ => none,
     }
+}
 }
 
 /// The plane's lines, each contiguous: the data itself along rows, its transpose along
