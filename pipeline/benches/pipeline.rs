@@ -17,7 +17,8 @@
 //! python3 pipeline/benches/report.py                               # table + docs/images/performance-growth.svg
 //! ```
 //!
-//! The simulated sessions are written once per bench run into a temporary directory.
+//! The simulated sessions are written once per bench run into a temporary directory, each when
+//! the first benchmark that reads it is selected to run.
 
 // A bench panics on a broken setup: that is its error report.
 #![allow(clippy::expect_used, clippy::unwrap_used)]
@@ -413,11 +414,15 @@ fn archive_8() -> &'static PathBuf {
 }
 
 fn archive(c: &mut Criterion) {
-    let root = archive_8();
     let mut g = c.benchmark_group("archive");
     g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
-    g.bench_function("run_8", |b| b.iter(|| run_archive(root)));
+    // Simulated where the benchmark runs: criterion calls the closure only for benchmarks
+    // the command line selects, and a run of `session/…` alone does not wait for 8 nights.
+    g.bench_function("run_8", |b| {
+        let root = archive_8();
+        b.iter(|| run_archive(root))
+    });
     g.finish();
 }
 
@@ -436,6 +441,8 @@ fn scaled_cell(scale: f64) -> Cell {
     cell
 }
 
+/// The sessions are simulated inside each benchmark's closure, which criterion calls only for
+/// the benchmarks the command line selects (and [`simulate`] writes each once).
 fn growth(c: &mut Criterion) {
     let mut g = c.benchmark_group("growth");
     g.sampling_mode(SamplingMode::Flat);
@@ -443,25 +450,25 @@ fn growth(c: &mut Criterion) {
     for frames in [15usize, 30, 60, 120] {
         let mut o = Options::new(1);
         o.scan_frames = frames;
-        let dir = simulate(&format!("frames-{frames}"), &paper(), &o);
-        g.bench_with_input(BenchmarkId::new("scan_frames", frames), &dir, |b, d| {
-            b.iter(|| calibrate_session(d))
+        g.bench_function(BenchmarkId::new("scan_frames", frames), |b| {
+            let dir = simulate(&format!("frames-{frames}"), &paper(), &o);
+            b.iter(|| calibrate_session(&dir))
         });
     }
     for poses in [6usize, 12, 24] {
         let mut o = Options::new(1);
         o.poses = poses;
-        let dir = simulate(&format!("poses-{poses}"), &paper(), &o);
-        g.bench_with_input(BenchmarkId::new("poses", poses), &dir, |b, d| {
-            b.iter(|| calibrate_session(d))
+        g.bench_function(BenchmarkId::new("poses", poses), |b| {
+            let dir = simulate(&format!("poses-{poses}"), &paper(), &o);
+            b.iter(|| calibrate_session(&dir))
         });
     }
     for scale in [0.5f64, 1.0, 1.5, 2.0] {
         let cell = scaled_cell(scale);
         let pixels = u64::from(cell.width) * u64::from(cell.height);
-        let dir = simulate(&format!("pixels-{pixels}"), &cell, &Options::new(1));
-        g.bench_with_input(BenchmarkId::new("pixels", pixels), &dir, |b, d| {
-            b.iter(|| calibrate_session(d))
+        g.bench_function(BenchmarkId::new("pixels", pixels), |b| {
+            let dir = simulate(&format!("pixels-{pixels}"), &cell, &Options::new(1));
+            b.iter(|| calibrate_session(&dir))
         });
     }
     g.finish();
