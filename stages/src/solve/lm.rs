@@ -250,10 +250,10 @@ impl Batch {
     /// each) over the free slots `cols`.
     /// `same_cols` says that `cols` are the previous block's (which the batch holds, then).
     ///
-    /// Inlined into the linearisation's loop, where a block of one residual (a sphere fit's
-    /// point, a stripe sample) costs a few dozen instructions; its values are pushed one by
-    /// one into room the batch keeps for a whole stack (a slice copy of four values was a call
-    /// to `memcpy`).
+    /// Inlined into the linearisation's loop, where blocks of one residual (a sphere fit's
+    /// points, the stripe samples) are most of the blocks; their values are pushed one by one
+    /// into room the batch keeps for a whole stack (a slice copy of four values was a call to
+    /// `memcpy`).
     #[inline]
     fn push(
         &mut self,
