@@ -754,7 +754,7 @@ fn gravity_centroid(
     };
     let (cols, rows) = (u0 as usize..=u1 as usize, v0 as usize..=v1 as usize);
     let flags = ellipse.window_flags(cols.clone(), rows.clone(), m, m + ring);
-    let mut ring_px = Vec::new();
+    let mut ring_px = Vec::with_capacity(flags.iter().filter(|&&f| f == RING).count());
     let mut window = flags.iter();
     for v in rows.clone() {
         for u in cols.clone() {
@@ -767,7 +767,7 @@ fn gravity_centroid(
         return None;
     }
     let mut vals: Vec<f64> = ring_px.iter().map(|r| r.1).collect();
-    vals.sort_by(f64::total_cmp);
+    crate::solve::sort_total(&mut vals);
     let med = vals[vals.len() / 2];
     let spread = (vals[vals.len() * 3 / 4] - vals[vals.len() / 4]).max(1.0);
     let mut ata = Matrix3::zeros();

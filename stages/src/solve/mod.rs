@@ -193,6 +193,18 @@ const TAIL_MIN_LEN: usize = 4096;
 /// …when they are at most this fraction of them (1/64: 1.6%).
 const TAIL_FRACTION: usize = 64;
 
+/// Sorts `v` in `f64::total_cmp`'s order: its keys as integers ([`total_key`]), sorted
+/// unstably, and back. Values equal under `total_cmp` are equal bits, so the result is a
+/// stable sort's by `total_cmp` to the bit, where comparing keys is one instruction and
+/// `total_cmp` derives both first (a circle's ring of a few hundred levels, 500 a session).
+pub fn sort_total(v: &mut [f64]) {
+    let mut keys: Vec<i64> = v.iter().map(|x| total_key(x.to_bits() as i64)).collect();
+    keys.sort_unstable();
+    for (x, k) in v.iter_mut().zip(keys) {
+        *x = f64::from_bits(total_key(k) as u64);
+    }
+}
+
 /// `f64::total_cmp`'s order as integers: the bits, with all but the sign flipped for negative
 /// values. Its own inverse.
 #[inline]
@@ -426,11 +438,10 @@ mod tests {
         }
     }
 
-    #[test]
-    fn small_selection_is_the_selected_value() {
-        // Every rank of every length up to the sorted keys' limit, on values with ties, ±0,
-        // NaNs of both signs and infinities: to the bit what a full selection gives.
-        let mut next = xorshift(43);
+    /// `n` values for the order tests: a third of them the awkward ones (±0, NaNs of both
+    /// signs, infinities, a subnormal, ties at ±1.5 and 2), the rest multiples of 0.37 with
+    /// ties.
+    fn awkward(next: &mut impl FnMut() -> u64, n: usize) -> Vec<f64> {
         let pool = [
             0.0,
             -0.0,
@@ -443,20 +454,43 @@ mod tests {
             f64::NEG_INFINITY,
             1e-310,
         ];
+        (0..n)
+            .map(|_| match next() % 3 {
+                0 => pool[(next() % pool.len() as u64) as usize],
+                _ => (next() % 1000) as f64 * 0.37 - 150.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn small_selection_is_the_selected_value() {
+        // Every rank of every length up to the sorted keys' limit, on values with ties, ±0,
+        // NaNs of both signs and infinities: to the bit what a full selection gives.
+        let mut next = xorshift(43);
         for n in 1..=SMALL_LEN {
             for _ in 0..20 {
-                let data: Vec<f64> = (0..n)
-                    .map(|_| match next() % 3 {
-                        0 => pool[(next() % pool.len() as u64) as usize],
-                        _ => (next() % 1000) as f64 * 0.37 - 150.0,
-                    })
-                    .collect();
+                let data = awkward(&mut next, n);
                 for k in 0..n {
                     let want = *data.clone().select_nth_unstable_by(k, f64::total_cmp).1;
                     let got = order_statistic(&mut data.clone(), k).expect("k in range");
                     assert_eq!(got.to_bits(), want.to_bits(), "n {n}, k {k}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn sort_by_keys_is_the_stable_sort_to_the_bit() {
+        // Ties, ±0, NaNs of both signs, infinities and subnormals, lengths 0 to 700.
+        let mut next = xorshift(47);
+        for n in [0, 1, 2, 3, 17, 64, 367, 700] {
+            let data = awkward(&mut next, n);
+            let mut want = data.clone();
+            want.sort_by(f64::total_cmp);
+            let mut got = data;
+            sort_total(&mut got);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&got), bits(&want), "n {n}");
         }
     }
 
