@@ -450,6 +450,66 @@ fn fwhm<P: Level>(p: &Plane<'_, P>, along_rows: bool, line: usize, k: usize, w: 
     (b - a + 1) as f64
 }
 
+/// The image's noise, as a Gaussian sigma: the median absolute difference of every 7th pair
+/// of neighbouring pixels (in raster order), / 0.6745 / √2.
+fn noise<P: Level>(p: &Plane<'_, P>) -> f64 {
+    noise_of_median(percentile(neighbour_differences(p).collect(), 0.5))
+}
+
+/// The differences [`noise`] takes its median of.
+fn neighbour_differences<'a, P: Level>(p: &Plane<'a, P>) -> impl Iterator<Item = f64> + 'a {
+    let data = p.data;
+    data.windows(2)
+        .step_by(7)
+        .map(|d| (d[1].into() - d[0].into()).abs())
+}
+
+fn noise_of_median(median: f64) -> f64 {
+    (median / 0.6745 / 2f64.sqrt()).max(1e-9)
+}
+
+/// The noise gate, `min_snr · noise`: a profile whose ridge is below it is not measured, nor
+/// an image whose typical ridge is not above it. `None` when it cannot reject anything the
+/// peak gate, `min_peak · typical`, keeps, nor the image: then the noise is not needed.
+///
+/// That is certain without the median: the gate of a level `x` (the largest whose gate is at
+/// most the peak gate and below `typical`) bounds it when more differences than the median's
+/// rank are at most `x`, because the gate rises with the median as computed (each rounding is
+/// monotone). Counting those is one pass without a buffer, where the median takes a buffer of
+/// the differences (63 000 in a 768 × 576 image) and a selection. Otherwise, the gate from the
+/// median: either way each profile and the image meet the same fate as with the median always
+/// taken.
+fn noise_gate<P: Level>(p: &Plane<'_, P>, params: &Params, typical: f64) -> Option<f64> {
+    let exact = || Some(params.min_snr * noise(p));
+    let peak_gate = params.min_peak * typical;
+    let pairs = p.data.len().saturating_sub(1).div_ceil(7);
+    let usable = params.min_snr > 0.0
+        && params.min_snr.is_finite()
+        && peak_gate > 0.0
+        && peak_gate.is_finite()
+        && typical.is_finite();
+    if !usable || pairs == 0 {
+        return exact();
+    }
+    let gate_of = |x: f64| params.min_snr * noise_of_median(x);
+    let holds = |x: f64| x >= 0.0 && gate_of(x) <= peak_gate && gate_of(x) < typical;
+    // The inverse of `gate_of`, then down a few steps until the forward rounding agrees.
+    let mut x = peak_gate.min(typical) / params.min_snr * 0.6745 * 2f64.sqrt();
+    for _ in 0..8 {
+        if holds(x) {
+            break;
+        }
+        x = x.next_down();
+    }
+    if !holds(x) {
+        return exact();
+    }
+    // The median is the difference of rank k, as `percentile` takes it.
+    let k = ((pairs - 1) as f64 * 0.5).round() as usize;
+    let at_most = neighbour_differences(p).filter(|&d| d <= x).count();
+    if at_most > k { None } else { exact() }
+}
+
 /// Measures every line's profile: the best ridge, its width checked against the stripe's, the
 /// centroid (re-centred once) over ±`window_sigmas` widths; on the board, windows touching a
 /// print edge are dropped; on the scan, oblique profiles are corrected.
@@ -461,14 +521,6 @@ fn measure<P: Level>(
     local_background: Option<()>,
 ) -> std::result::Result<Centres, String> {
     let (n_lines, len) = p.lines(along_rows);
-    // Noise of the image: MAD of neighbour differences.
-    let diffs: Vec<f64> = p
-        .data
-        .windows(2)
-        .step_by(7)
-        .map(|d| (d[1].into() - d[0].into()).abs())
-        .collect();
-    let noise = (percentile(diffs, 0.5) / 0.6745 / 2f64.sqrt()).max(1e-9);
     // First pass with a generous ridge half-width, to find the stripe and its width.
     let w0 = 6;
     let lines = lines_of(p, along_rows);
@@ -476,7 +528,8 @@ fn measure<P: Level>(
         .map(|l| ridge(line_of(&lines, len, l), w0))
         .collect();
     let typical = percentile(first.iter().map(|b| b.1).collect(), 0.75);
-    if !(typical > params.min_snr * noise) {
+    let noise_gate = noise_gate(p, params, typical);
+    if noise_gate.is_some_and(|gate| !(typical > gate)) {
         return Err("no laser stripe in the image (laser off?)".into());
     }
     let widths: Vec<f64> = first
@@ -491,7 +544,7 @@ fn measure<P: Level>(
     let mut out = Vec::new();
     for line in 0..n_lines {
         let (k, r) = ridge(line_of(&lines, len, line), w);
-        if r < params.min_peak * typical || r < params.min_snr * noise {
+        if r < params.min_peak * typical || noise_gate.is_some_and(|gate| r < gate) {
             continue;
         }
         // The profile must be as wide as the stripe: not a circle, not an edge.
@@ -855,6 +908,50 @@ pub fn measure_images(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn noise_gate_is_left_out_only_where_it_cannot_reject() {
+        // Images of integer levels with noise of 0 to 30 grey levels about a background, and
+        // typical ridges from 2 to 400: where the gate is left out, the gate from the median
+        // rejects nothing the peak gate keeps, and not the image; both branches are taken.
+        let mut next = crate::solve::xorshift(11);
+        let (mut left_out, mut kept) = (0, 0);
+        for spread in [0u64, 1, 2, 5, 12, 30] {
+            let data: Vec<f32> = (0..200 * 150)
+                .map(|_| (40 + next() % (2 * spread + 1)) as f32)
+                .collect();
+            let plane = Plane {
+                w: 200,
+                h: 150,
+                data: &data,
+            };
+            for typical in [2.0, 10.0, 40.0, 100.0, 400.0] {
+                for (min_peak, min_snr) in [(0.25, 8.0), (0.5, 3.0), (2.0, 1.0)] {
+                    let params = Params {
+                        min_peak,
+                        min_snr,
+                        ..Params::default()
+                    };
+                    let exact = min_snr * noise(&plane);
+                    match noise_gate(&plane, &params, typical) {
+                        None => {
+                            left_out += 1;
+                            assert!(exact <= min_peak * typical, "{spread} {typical}");
+                            assert!(typical > exact, "{spread} {typical}");
+                        }
+                        Some(gate) => {
+                            kept += 1;
+                            assert_eq!(gate.to_bits(), exact.to_bits());
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            left_out > 10 && kept > 10,
+            "{left_out} left out, {kept} kept"
+        );
+    }
 
     /// A curved stripe u = u0 + ½·k·(v − v0)², Gaussian across its normal (σ_n px), brightness
     /// `1 + g·(v − v0)`, each pixel integrated over 8 × 8 samples. Returns the image and the
