@@ -472,10 +472,10 @@ fn noise_of_median(median: f64) -> f64 {
 /// an image whose typical ridge is not above it. `None` when it cannot reject anything the
 /// peak gate, `min_peak · typical`, keeps, nor the image: then the noise is not needed.
 ///
-/// That is certain without the median: the gate of a level `x` (the largest whose gate is at
-/// most the peak gate and below `typical`) bounds it when more differences than the median's
-/// rank are at most `x`, because the gate rises with the median as computed (each rounding is
-/// monotone). Counting those is one pass without a buffer, where the median takes a buffer of
+/// That is certain without the median: the gate of a level `x` (the peak gate's inverse,
+/// stepped down until its gate is at most the peak gate and below `typical`) bounds it when
+/// more differences than the median's rank are at most `x`, because the gate rises with the
+/// median as computed (each rounding is monotone). Counting those is one pass without a buffer, where the median takes a buffer of
 /// the differences (63 000 in a 768 × 576 image) and a selection. Otherwise, the gate from the
 /// median: either way each profile and the image meet the same fate as with the median always
 /// taken.
