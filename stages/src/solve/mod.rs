@@ -63,10 +63,10 @@ fn small_order_statistic(v: &[f64], k: usize) -> f64 {
     let mut keys = [0i64; SMALL_LEN];
     let keys = &mut keys[..v.len()];
     for (key, &x) in keys.iter_mut().zip(v) {
-        *key = total_key(x.to_bits() as i64);
+        *key = total_key(x);
     }
     keys.sort_unstable();
-    f64::from_bits(total_key(keys[k]) as u64)
+    from_total_key(keys[k])
 }
 
 /// The `k`-th smallest of `v` from a bracket (Floyd and Rivest's idea): the keys of an evenly
@@ -78,10 +78,9 @@ fn small_order_statistic(v: &[f64], k: usize) -> f64 {
 /// bit.
 fn bracketed_order_statistic(v: &[f64], k: usize) -> Option<f64> {
     let n = v.len();
-    let key = |x: f64| total_key(x.to_bits() as i64);
     let m = (n as f64).sqrt() as usize;
     let every = n / m;
-    let mut sample: Vec<i64> = v.iter().step_by(every).map(|&x| key(x)).collect();
+    let mut sample: Vec<i64> = v.iter().step_by(every).map(|&x| total_key(x)).collect();
     sample.sort_unstable();
     let m = sample.len();
     // The rank of the k-th value among the sample's, and 3 sd of it (binomial).
@@ -110,7 +109,7 @@ fn bracketed_order_statistic(v: &[f64], k: usize) -> Option<f64> {
     for run in v.chunks(RUN) {
         let mut n_kept = 0usize;
         for &x in run {
-            let q = key(x);
+            let q = total_key(x);
             below += usize::from(q < lo);
             // At most the values before this one were kept: the slot is in the buffer.
             kept[n_kept] = x;
@@ -198,17 +197,29 @@ const TAIL_FRACTION: usize = 64;
 /// stable sort's by `total_cmp` to the bit, where comparing keys is one instruction and
 /// `total_cmp` derives both first (a circle's ring of a few hundred levels, 500 a session).
 pub fn sort_total(v: &mut [f64]) {
-    let mut keys: Vec<i64> = v.iter().map(|x| total_key(x.to_bits() as i64)).collect();
+    let mut keys: Vec<i64> = v.iter().map(|&x| total_key(x)).collect();
     keys.sort_unstable();
     for (x, k) in v.iter_mut().zip(keys) {
-        *x = f64::from_bits(total_key(k) as u64);
+        *x = from_total_key(k);
     }
 }
 
 /// `f64::total_cmp`'s order as integers: the bits, with all but the sign flipped for negative
-/// values. Its own inverse.
+/// values ([`from_total_key`] undoes it).
 #[inline]
-fn total_key(x: i64) -> i64 {
+fn total_key(x: f64) -> i64 {
+    flip_negative(x.to_bits() as i64)
+}
+
+/// The value whose [`total_key`] is `key`.
+#[inline]
+fn from_total_key(key: i64) -> f64 {
+    f64::from_bits(flip_negative(key) as u64)
+}
+
+/// All bits but the sign flipped when the sign is set: its own inverse.
+#[inline]
+fn flip_negative(x: i64) -> i64 {
     x ^ (((x >> 63) as u64) >> 1) as i64
 }
 
@@ -225,13 +236,13 @@ fn tail_order_statistic(v: &[f64], k: usize) -> f64 {
     // order reversed without overflow).
     let upper = k > n - 1 - k;
     let orient = |x: f64| {
-        let key = total_key(x.to_bits() as i64);
+        let key = total_key(x);
         if upper { !key } else { key }
     };
     let keep = if upper { n - k } else { k + 1 };
     let mut heap: BinaryHeap<i64> = v[..keep].iter().map(|&x| orient(x)).collect();
     let mut worst = heap.peek().copied().unwrap_or(i64::MAX);
-    let value = |worst: i64| f64::from_bits(total_key(if upper { !worst } else { worst }) as u64);
+    let value = |worst: i64| from_total_key(if upper { !worst } else { worst });
     // The heap's worst as a value: a run of values all beyond it in the float order (above it
     // for the lower tail, below for the upper) has keys all beyond its key, and none would
     // enter. That test is a comparison a value, which vectorises; it fails on a NaN bound or
@@ -389,8 +400,7 @@ mod tests {
             f64::NAN,
             -f64::NAN,
         ] {
-            let b = x.to_bits() as i64;
-            assert_eq!(total_key(total_key(b)), b);
+            assert_eq!(from_total_key(total_key(x)).to_bits(), x.to_bits());
         }
     }
 
