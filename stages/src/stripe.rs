@@ -125,8 +125,12 @@ fn percentile_in(v: &mut [f64], p: f64) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    let k = ((v.len() - 1) as f64 * p).round() as usize;
-    crate::solve::order_statistic(v, k).unwrap_or(0.0)
+    crate::solve::order_statistic(v, rank(v.len(), p)).unwrap_or(0.0)
+}
+
+/// The rank (0-based) [`percentile`] takes for fraction `p` of `len ≥ 1` values.
+fn rank(len: usize, p: f64) -> usize {
+    ((len - 1) as f64 * p).round() as usize
 }
 
 /// Stripe centres of a calibration pose, from its stripe image and its board image.
@@ -206,7 +210,7 @@ fn ambient_ratio(stripe: &Gray, board: &Gray) -> Option<f64> {
     if n < 100 {
         return None;
     }
-    let rank = ((n - 1) as f64 * 0.5).round() as usize;
+    let median_rank = rank(n, 0.5);
     let mut pairs: Vec<(f64, u32)> = counts
         .iter()
         .enumerate()
@@ -217,7 +221,7 @@ fn ambient_ratio(stripe: &Gray, board: &Gray) -> Option<f64> {
     let mut below = 0usize;
     pairs.into_iter().find_map(|(r, c)| {
         below += c as usize;
-        (below > rank).then_some(r)
+        (below > median_rank).then_some(r)
     })
 }
 
@@ -475,10 +479,10 @@ fn noise_of_median(median: f64) -> f64 {
 /// That is certain without the median: the gate of a level `x` (the peak gate's inverse,
 /// stepped down until its gate is at most the peak gate and below `typical`) bounds it when
 /// more differences than the median's rank are at most `x`, because the gate rises with the
-/// median as computed (each rounding is monotone). Counting those is one pass without a buffer, where the median takes a buffer of
-/// the differences (63 000 in a 768 × 576 image) and a selection. Otherwise, the gate from the
-/// median: either way each profile and the image meet the same fate as with the median always
-/// taken.
+/// median as computed (each rounding is monotone). Counting those is one pass without a
+/// buffer, where the median takes a buffer of the differences (63 000 in a 768 × 576 image)
+/// and a selection. Otherwise, the gate from the median: either way each profile and the image
+/// meet the same fate as with the median always taken.
 fn noise_gate<P: Level>(p: &Plane<'_, P>, params: &Params, typical: f64) -> Option<f64> {
     let exact = || Some(params.min_snr * noise(p));
     let peak_gate = params.min_peak * typical;
@@ -504,8 +508,8 @@ fn noise_gate<P: Level>(p: &Plane<'_, P>, params: &Params, typical: f64) -> Opti
     if !holds(x) {
         return exact();
     }
-    // The median is the difference of rank k, as `percentile` takes it.
-    let k = ((pairs - 1) as f64 * 0.5).round() as usize;
+    // The median is the difference of this rank.
+    let k = rank(pairs, 0.5);
     let at_most = neighbour_differences(p).filter(|&d| d <= x).count();
     if at_most > k { None } else { exact() }
 }
