@@ -129,18 +129,34 @@ impl Residuals for Geometric<'_> {
     }
     /// `r = |p − c| − R`: `∂r/∂c = −(p − c)/|p − c|`, `∂r/∂R = −1`.
     fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
-        let v = self.points[b].coords - Vector3::new(x[0], x[1], x[2]);
-        let n = v.norm();
-        if !(n > 0.0) {
-            return false;
-        }
-        r[0] = n - x[3];
-        jac[0] = -v.x / n;
-        jac[1] = -v.y / n;
-        jac[2] = -v.z / n;
-        jac[3] = -1.0;
+        let (value, row, ok) = radial(&self.points[b], x);
+        r[0] = value;
+        jac[..4].copy_from_slice(&row);
+        ok
+    }
+    fn one_row_blocks(&self) -> bool {
         true
     }
+    fn eval_rows(&self, first: usize, x: &[f64], r: &mut [f64], rows: &mut [f64]) -> bool {
+        let mut all = true;
+        let points = self.points.iter().skip(first);
+        for ((p, r), out) in points.zip(r).zip(rows.chunks_exact_mut(4)) {
+            let (value, row, ok) = radial(p, x);
+            *r = value;
+            out.copy_from_slice(&row);
+            all &= ok;
+        }
+        all
+    }
+}
+
+/// A point's radial residual at `x = [c, R]` and its derivatives ([`Geometric`]); false at
+/// the centre itself, where the direction is undefined.
+#[inline(always)]
+fn radial(p: &Point3<f64>, x: &[f64]) -> (f64, [f64; 4], bool) {
+    let v = p.coords - Vector3::new(x[0], x[1], x[2]);
+    let n = v.norm();
+    (n - x[3], [-v.x / n, -v.y / n, -v.z / n, -1.0], n > 0.0)
 }
 
 /// A small deterministic generator for the sampling (xorshift64*).

@@ -32,6 +32,19 @@ pub trait Residuals {
     fn eval_jacobian(&self, _b: usize, _x: &[f64], _r: &mut [f64], _jac: &mut [f64]) -> bool {
         false
     }
+    /// Whether every block is one residual over the same parameters (`block_params(0)`), and
+    /// [`Residuals::eval_rows`] gives a run of them at once: a sphere fit's points.
+    fn one_row_blocks(&self) -> bool {
+        false
+    }
+    /// For a problem of [`Residuals::one_row_blocks`]: blocks `first..first + r.len()` at `x`,
+    /// their residuals into `r` and their exact Jacobians into `rows`, one row of
+    /// `block_params(0).len()` values a block (in that order). The values must be
+    /// [`Residuals::eval_jacobian`]'s to the bit. Returns false (the default) where any of these
+    /// blocks has no exact Jacobian: they are then taken one by one.
+    fn eval_rows(&self, _first: usize, _x: &[f64], _r: &mut [f64], _rows: &mut [f64]) -> bool {
+        false
+    }
 }
 
 /// Options of the solver.
@@ -146,7 +159,7 @@ pub fn cost(problem: &impl Residuals, x: &[f64]) -> f64 {
 /// relative ~1e-6 at the problems' steps, moves neither the solution (which solves `Jᵀr = 0`
 /// with residuals at the noise: a shift of ~1e-6 of a standard deviation; on exact data `r = 0`
 /// and the solution is exact) nor the covariance beyond its sixth digit.
-fn linearise(
+pub(crate) fn linearise(
     problem: &impl Residuals,
     x: &[f64],
     slot: &[usize],
@@ -173,7 +186,8 @@ fn linearise(
     // without reading it.
     let mut last_params: &[usize] = &[];
     let mut all_free = false;
-    for b in 0..problem.n_blocks() {
+    // One block, its Jacobian exact or by forward differences, pushed onto the batch.
+    let mut block = |b: usize, batch: &mut Batch, sums: &mut Sums, total: &mut f64| {
         let m = problem.block_len(b);
         r0.resize(m, 0.0);
         rp.resize(m, 0.0);
@@ -213,8 +227,49 @@ fn linearise(
             }
             &jac
         };
-        total += r0.iter().map(|r| r * r).sum::<f64>();
-        batch.push(&mut sums, m, jacobian, &cols, same_params, &r0);
+        *total += r0.iter().map(|r| r * r).sum::<f64>();
+        batch.push(sums, m, jacobian, &cols, same_params, &r0);
+    };
+    let n = problem.n_blocks();
+    // A problem of one-residual blocks over the same free parameters fills each stack of
+    // `BATCH_ROWS` blocks in one call, where a block at a time cost several times the
+    // residual's own arithmetic. The stacks are the ones the blocks one by one would make, and
+    // the cost is summed in the same order: the sums are the same to the bit.
+    let uniform_cols: Option<Vec<usize>> = (problem.one_row_blocks() && n > 0)
+        .then(|| {
+            problem
+                .block_params(0)
+                .iter()
+                .map(|&j| slot[j])
+                .collect::<Vec<_>>()
+        })
+        .filter(|c| c.iter().all(|&s| s != usize::MAX));
+    match uniform_cols {
+        Some(ucols) => {
+            let k = ucols.len();
+            for first in (0..n).step_by(BATCH_ROWS) {
+                let len = BATCH_ROWS.min(n - first);
+                batch.restart(&mut sums, &ucols);
+                batch.rows.resize(len * k, 0.0);
+                batch.res.resize(len, 0.0);
+                if problem.eval_rows(first, x, &mut batch.res, &mut batch.rows) {
+                    for r in &batch.res {
+                        total += r * r;
+                    }
+                } else {
+                    batch.rows.clear();
+                    batch.res.clear();
+                    for b in first..first + len {
+                        block(b, &mut batch, &mut sums, &mut total);
+                    }
+                }
+            }
+        }
+        None => {
+            for b in 0..n {
+                block(b, &mut batch, &mut sums, &mut total);
+            }
+        }
     }
     batch.flush(&mut sums);
     let upper = &sums.upper;
@@ -448,7 +503,7 @@ fn repeated_parameter(problem: &impl Residuals) -> Option<(usize, usize)> {
 }
 
 /// Each parameter's position among the free ones (`usize::MAX` if fixed), and the free ones.
-fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
+pub(crate) fn slots(n: usize, fixed: &[bool]) -> (Vec<usize>, Vec<usize>) {
     let mut slot = vec![usize::MAX; n];
     let mut free = Vec::new();
     for j in 0..n {
@@ -835,5 +890,95 @@ mod tests {
                 assert!(by_rows.upper.iter().any(|v| *v != 0.0));
             }
         }
+    }
+
+    #[test]
+    fn rows_at_once_equal_blocks_one_by_one_to_the_bit() {
+        // y = a·exp(b·t) + c over 700 samples (two whole stacks and part of a third), once
+        // through `eval_rows` and once block by block: JᵀJ, Jᵀr and the cost must agree to
+        // the bit. The sample `refuse` has no exact Jacobian: its stack falls back to blocks
+        // one by one (forward differences for it). With a parameter fixed, rows are not used.
+        struct Rows {
+            t: Vec<f64>,
+            y: Vec<f64>,
+            rows: bool,
+            refuse: usize,
+        }
+        impl Rows {
+            fn at(&self, b: usize, x: &[f64]) -> (f64, [f64; 3]) {
+                let e = (x[1] * self.t[b]).exp();
+                let r = x[0] * e + x[2] - self.y[b];
+                (r, [e, x[0] * self.t[b] * e, 1.0])
+            }
+        }
+        impl Residuals for Rows {
+            fn n_params(&self) -> usize {
+                3
+            }
+            fn n_blocks(&self) -> usize {
+                self.t.len()
+            }
+            fn block_params(&self, _b: usize) -> &[usize] {
+                &[0, 1, 2]
+            }
+            fn block_len(&self, _b: usize) -> usize {
+                1
+            }
+            fn eval(&self, b: usize, x: &[f64], out: &mut [f64]) {
+                out[0] = self.at(b, x).0;
+            }
+            fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
+                let (value, row) = self.at(b, x);
+                r[0] = value;
+                jac[..3].copy_from_slice(&row);
+                b != self.refuse
+            }
+            fn one_row_blocks(&self) -> bool {
+                self.rows
+            }
+            fn eval_rows(&self, first: usize, x: &[f64], r: &mut [f64], rows: &mut [f64]) -> bool {
+                for (k, (r, out)) in r.iter_mut().zip(rows.chunks_exact_mut(3)).enumerate() {
+                    let (value, row) = self.at(first + k, x);
+                    *r = value;
+                    out.copy_from_slice(&row);
+                }
+                !(first..first + r.len()).contains(&self.refuse)
+            }
+        }
+        let t: Vec<f64> = (0..700).map(|k| k as f64 * 0.003).collect();
+        let y = t
+            .iter()
+            .enumerate()
+            .map(|(k, t)| 2.5 * (-1.3 * t).exp() + 0.2 + 1e-3 * ((k * 7 % 13) as f64 - 6.0))
+            .collect();
+        let mut p = Rows {
+            t,
+            y,
+            rows: true,
+            refuse: 300,
+        };
+        let x = [2.0, -1.0, 0.1];
+        let bits = |(jtj, jtr, c): (DMatrix<f64>, DVector<f64>, f64)| -> Vec<u64> {
+            jtj.iter()
+                .chain(jtr.iter())
+                .chain([&c])
+                .map(|v| v.to_bits())
+                .collect()
+        };
+        for fixed in [[false; 3], [false, true, false]] {
+            let (slot, free) = slots(3, &fixed);
+            p.rows = true;
+            let rows = bits(linearise(&p, &x, &slot, free.len()));
+            p.rows = false;
+            let blocks = bits(linearise(&p, &x, &slot, free.len()));
+            assert_eq!(rows, blocks, "fixed {fixed:?}");
+        }
+        // And the fallback is taken: without the refusal the stack of sample 300 differs
+        // (forward differences against the exact row), so the comparison above saw it.
+        p.rows = true;
+        let (slot, free) = slots(3, &[false; 3]);
+        let refused = bits(linearise(&p, &x, &slot, free.len()));
+        p.refuse = usize::MAX;
+        assert_ne!(bits(linearise(&p, &x, &slot, free.len())), refused);
     }
 }
