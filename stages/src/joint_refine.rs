@@ -334,6 +334,22 @@ struct Problem<'a> {
     /// Per view: its [`StripeLine`] on dual numbers at the last linearisation, by the values
     /// of the pose's parameters and the plane's.
     stripe_line: Vec<RefCell<Option<StripeLineAt>>>,
+    /// Per view: its stripe points' residuals on dual numbers, before whitening, at the last
+    /// linearisation ([`StripeDualsAt`]).
+    stripe_duals: Vec<RefCell<StripeDualsAt>>,
+}
+
+/// A view's stripe points' residuals on dual numbers (value and derivatives by the seeds,
+/// before whitening), and the parameter values they were computed at: the camera's, the
+/// pose's and the plane's, all they depend on. A round of the re-weighting starts where the
+/// last one ended, and the information is taken there: only the weights (and the circles'
+/// bias) have moved, so each stripe point's dual number is the one kept, whitened and chained
+/// anew, where it cost a few thousand instructions to compute.
+#[derive(Debug, Clone, Default)]
+struct StripeDualsAt {
+    key: Vec<f64>,
+    /// Per stripe point: `None` not yet computed at `key`, `Some(None)` no residual there.
+    values: Vec<Option<Option<D>>>,
 }
 
 /// A view's [`StripeLine`] on dual numbers, and the parameter values it was computed at.
@@ -488,6 +504,42 @@ impl Problem<'_> {
             .line
             .as_ref()
             .and_then(with)
+    }
+
+    /// Stripe point `k` of view `v` on dual numbers at `x` ([`StripeDualsAt`]): the one kept
+    /// where the camera, the pose's parameters and the plane are as they were, else `make`'s.
+    fn stripe_dual(
+        &self,
+        x: &[f64],
+        v: usize,
+        k: usize,
+        make: impl FnOnce() -> Option<D>,
+    ) -> Option<D> {
+        let o = self.layout.plane();
+        let pose_key = self.pose_key(x, v);
+        let mut cell = self.stripe_duals[v].borrow_mut();
+        let at = &mut *cell;
+        let parts = [&x[..CAMERA_LEN], &pose_key[..], &x[o..o + 3]];
+        let same = at.key.len() == CAMERA_LEN + pose_key.len() + 3
+            && same_bits(&at.key[..CAMERA_LEN], parts[0])
+            && same_bits(&at.key[CAMERA_LEN..CAMERA_LEN + pose_key.len()], parts[1])
+            && same_bits(&at.key[CAMERA_LEN + pose_key.len()..], parts[2]);
+        if !same {
+            at.key.clear();
+            for part in parts {
+                at.key.extend_from_slice(part);
+            }
+            at.values.clear();
+            at.values.resize(self.obs.stripes[v].len(), None);
+        }
+        let slot = at.values.get_mut(k)?;
+        if let Some(value) = *slot {
+            return value;
+        }
+        // `make` reads the other caches, never this one.
+        let value = make();
+        *slot = Some(value);
+        value
     }
 
     /// Weak priors at the written table on the θ0 corrections that are estimated (not
@@ -772,44 +824,46 @@ impl Residuals for Problem<'_> {
                 (q, self.sigma_circle)
             }
             Kind::Stripe => {
-                let q = self.obs.stripes[v][k];
-                let mut key = [0.0; CAMERA_LEN];
-                key.copy_from_slice(&x[..CAMERA_LEN]);
-                let nrm = self.ray_memo[v].get(k).map(|memo| {
-                    memo.get(key, |base| {
-                        let d = cam.pixel_to_distorted(q);
-                        cam.distortion
-                            .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
-                            .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
-                    })
-                });
-                let value = nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
-                    // The ray's derivative by the camera, from the undistortion's implicit
-                    // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
-                    // (its value stays the solution), the equation's derivatives in closed
-                    // form; they are the camera's slots alone.
-                    let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
-                    let de = camera::undistortion_jacobian(&key, q, nrm);
-                    let ray_xy: [D; 2] = std::array::from_fn(|i| D {
-                        v: nrm[i],
-                        d: std::array::from_fn(|s| {
-                            -(j_inv[(i, 0)] * camera_slot(&de[0], s)
-                                + j_inv[(i, 1)] * camera_slot(&de[1], s))
-                        }),
+                let value = self.stripe_dual(x, v, k, || {
+                    let q = self.obs.stripes[v][k];
+                    let mut key = [0.0; CAMERA_LEN];
+                    key.copy_from_slice(&x[..CAMERA_LEN]);
+                    let nrm = self.ray_memo[v].get(k).map(|memo| {
+                        memo.get(key, |base| {
+                            let d = cam.pixel_to_distorted(q);
+                            cam.distortion
+                                .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
+                                .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
+                        })
                     });
-                    let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
-                    let make = || {
-                        let o = self.layout.plane();
-                        let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
-                        let normal = self.np.normal_model(ab[0], ab[1]);
-                        let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
-                        let pose = pose();
-                        let m = moved(&(pose.rotation * Vector3::z()), false);
-                        let t = moved(&pose.translation.vector, true);
-                        StripeLine::new(m, t, normal, d_mm)
-                    };
-                    self.with_stripe_line(x, v, make, |line| {
-                        stripe_residual_dual(&key, line, q, ray)
+                    nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
+                        // The ray's derivative by the camera, from the undistortion's implicit
+                        // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
+                        // (its value stays the solution), the equation's derivatives in closed
+                        // form; they are the camera's slots alone.
+                        let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
+                        let de = camera::undistortion_jacobian(&key, q, nrm);
+                        let ray_xy: [D; 2] = std::array::from_fn(|i| D {
+                            v: nrm[i],
+                            d: std::array::from_fn(|s| {
+                                -(j_inv[(i, 0)] * camera_slot(&de[0], s)
+                                    + j_inv[(i, 1)] * camera_slot(&de[1], s))
+                            }),
+                        });
+                        let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
+                        let make = || {
+                            let o = self.layout.plane();
+                            let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
+                            let normal = self.np.normal_model(ab[0], ab[1]);
+                            let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
+                            let pose = pose();
+                            let m = moved(&(pose.rotation * Vector3::z()), false);
+                            let t = moved(&pose.translation.vector, true);
+                            StripeLine::new(m, t, normal, d_mm)
+                        };
+                        self.with_stripe_line(x, v, make, |line| {
+                            stripe_residual_dual(&key, line, q, ray)
+                        })
                     })
                 });
                 (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
@@ -974,6 +1028,7 @@ fn build<'a>(
             .collect(),
         pose_jac: (0..n_views).map(|_| RefCell::new(None)).collect(),
         stripe_line: (0..n_views).map(|_| RefCell::new(None)).collect(),
+        stripe_duals: (0..n_views).map(|_| RefCell::default()).collect(),
     };
     Ok((problem, x0, fixed))
 }
@@ -984,6 +1039,38 @@ pub fn jacobian_discrepancy(obs: Observations<'_>, start: &Start, params: &Param
     let (mut problem, x0, fixed) = build(obs, start, params, false, "joint_refine")?;
     problem.push_priors(&fixed);
     Ok(lm::jacobian_discrepancy(&problem, &x0))
+}
+
+/// Whether a linearisation from the kept stripe points' dual numbers ([`StripeDualsAt`]) is a
+/// fresh problem's to the bit (`JᵀJ`, `Jᵀr` and the cost), at the start of the problem `refine`
+/// would solve and under weights other than those of the linearisation that kept them; false
+/// also when nothing was kept. The check that a round's reuse changes nothing, for tests, as
+/// [`jacobian_discrepancy`] is.
+pub fn kept_duals_agree(obs: Observations<'_>, start: &Start, params: &Params) -> Result<bool> {
+    let (mut kept, x0, fixed) = build(obs, start, params, false, "joint_refine")?;
+    let (mut fresh, _, _) = build(obs, start, params, false, "joint_refine")?;
+    kept.push_priors(&fixed);
+    fresh.push_priors(&fixed);
+    let (slot, free) = lm::slots(kept.n_params(), &fixed);
+    let bits = |(jtj, jtr, cost): (DMatrix<f64>, nalgebra::DVector<f64>, f64)| -> Vec<u64> {
+        jtj.iter()
+            .chain(jtr.iter())
+            .chain([&cost])
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    lm::linearise(&kept, &x0, &slot, free.len());
+    for p in [&mut kept, &mut fresh] {
+        p.sigma_circle *= 0.6;
+        p.sigma_stripe *= 1.7;
+    }
+    let again = bits(lm::linearise(&kept, &x0, &slot, free.len()));
+    let anew = bits(lm::linearise(&fresh, &x0, &slot, free.len()));
+    let any_kept = kept
+        .stripe_duals
+        .iter()
+        .any(|c| c.borrow().values.iter().any(Option::is_some));
+    Ok(any_kept && again == anew)
 }
 
 /// The Cramér–Rao bound of the joint model at `truth`: the covariance `(JᵀWJ)⁻¹` of the

@@ -802,5 +802,12 @@ fn joint_refine_jacobian_is_the_models() {
         // Central differences at the solver's steps are exact to ~1e-9 of a column's largest
         // entry (truncation O(h²), round-off ε·|r|/h); a wrong derivative is off by O(1).
         assert!(worst < 1e-6, "{what}: discrepancy {worst:e}");
+        // A round of the re-weighting starts from the stripe points' kept dual numbers: the
+        // linearisation must be a fresh problem's to the bit.
+        let agree = joint_refine::kept_duals_agree(obs, &start, &params).expect("builds");
+        assert!(
+            agree,
+            "{what}: the kept stripe duals change the linearisation"
+        );
     }
 }
