@@ -247,23 +247,29 @@ pub(crate) fn linearise(
     match uniform_cols {
         Some(ucols) => {
             let k = ucols.len();
+            batch.restart(&mut sums, &ucols);
             for first in (0..n).step_by(BATCH_ROWS) {
                 let len = BATCH_ROWS.min(n - first);
-                batch.restart(&mut sums, &ucols);
+                // The stack's room stays from one stack to the next (zeroed once, not for
+                // every stack).
                 batch.rows.resize(len * k, 0.0);
                 batch.res.resize(len, 0.0);
                 if problem.eval_rows(first, x, &mut batch.res, &mut batch.rows) {
                     for r in &batch.res {
                         total += r * r;
                     }
+                    batch.add_stack(&mut sums);
                 } else {
                     batch.rows.clear();
                     batch.res.clear();
                     for b in first..first + len {
                         block(b, &mut batch, &mut sums, &mut total);
                     }
+                    batch.flush(&mut sums);
                 }
             }
+            batch.rows.clear();
+            batch.res.clear();
         }
         None => {
             for b in 0..n {
@@ -354,6 +360,13 @@ impl Batch {
 
     /// Adds the stack to `sums` ([`Sums::add`]) and empties it.
     fn flush(&mut self, sums: &mut Sums) {
+        self.add_stack(sums);
+        self.rows.clear();
+        self.res.clear();
+    }
+
+    /// Adds the stack to `sums` ([`Sums::add`]), leaving it as it is.
+    fn add_stack(&mut self, sums: &mut Sums) {
         let (k, n) = (self.cols.len(), self.res.len());
         if k > 0 && n > 0 {
             match k {
@@ -365,8 +378,6 @@ impl Batch {
                 _ => self.add_product(sums),
             }
         }
-        self.rows.clear();
-        self.res.clear();
     }
 
     /// The stack's `JᵀJ` by nalgebra's `gemm` (matrixmultiply's kernels above 5 × 5).
