@@ -333,7 +333,10 @@ struct Problem<'a> {
     pose_jac: Vec<RefCell<Option<PoseJacobian>>>,
     /// Per view: its [`StripeLine`] on dual numbers at the last linearisation, by the values
     /// of the pose's parameters and the plane's.
-    stripe_line: Vec<RefCell<Option<StripeLineAt>>>,
+    stripe_line: Vec<RefCell<Option<StripeLineAt<D>>>>,
+    /// The same on plain values, for the residuals alone: a solver's cost at a trial step,
+    /// the weights' estimate.
+    stripe_line_value: Vec<RefCell<Option<StripeLineAt<f64>>>>,
     /// Per view: its stripe points' residuals on dual numbers, before whitening, at the last
     /// linearisation ([`StripeDualsAt`]).
     stripe_duals: Vec<RefCell<StripeDualsAt>>,
@@ -352,11 +355,12 @@ struct StripeDualsAt {
     values: Vec<Option<Option<D>>>,
 }
 
-/// A view's [`StripeLine`] on dual numbers, and the parameter values it was computed at.
+/// A view's [`StripeLine`] (on dual numbers, or plain values), and the parameter values it
+/// was computed at.
 #[derive(Debug, Clone)]
-struct StripeLineAt {
+struct StripeLineAt<T> {
     key: [f64; 3 * POSE_LEN + 3],
-    line: Option<StripeLine<D>>,
+    line: Option<StripeLine<T>>,
 }
 
 /// Seeds of the dual numbers of a block's exact Jacobian: the camera, a perturbation
@@ -491,11 +495,24 @@ impl Problem<'_> {
         make: impl FnOnce() -> Option<StripeLine<D>>,
         with: impl FnOnce(&StripeLine<D>) -> Option<R>,
     ) -> Option<R> {
+        self.line_in(&self.stripe_line[v], x, v, make, with)
+    }
+
+    /// `with` applied to the line `cell` keeps for view `v`, made anew by `make` when the pose's
+    /// or the plane's parameters have moved.
+    fn line_in<T, R>(
+        &self,
+        cell: &RefCell<Option<StripeLineAt<T>>>,
+        x: &[f64],
+        v: usize,
+        make: impl FnOnce() -> Option<StripeLine<T>>,
+        with: impl FnOnce(&StripeLine<T>) -> Option<R>,
+    ) -> Option<R> {
         let mut key = [0.0; 3 * POSE_LEN + 3];
         key[..3 * POSE_LEN].copy_from_slice(&self.pose_key(x, v));
         let o = self.layout.plane();
         key[3 * POSE_LEN..].copy_from_slice(&x[o..o + 3]);
-        let mut cell = self.stripe_line[v].borrow_mut();
+        let mut cell = cell.borrow_mut();
         if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, &key)) {
             return c.line.as_ref().and_then(with);
         }
@@ -742,9 +759,7 @@ impl Residuals for Problem<'_> {
             return;
         }
         let cam = camera_from(&x[..CAMERA_LEN]);
-        let pose = self.pose(x, v);
         if kind == Kind::Stripe {
-            let (n, d) = self.plane(x);
             let q = self.obs.stripes[v][k];
             let Some(memo) = self.ray_memo[v].get(k) else {
                 out[0] = f64::NAN;
@@ -760,9 +775,20 @@ impl Residuals for Problem<'_> {
                     .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
             });
             let ray = Vector3::new(nrm.x, nrm.y, 1.0);
-            out[0] = stripe_residual_of_ray(&cam, &pose, &n, d, q, ray).unwrap_or(f64::NAN)
-                / self.sigma_stripe;
+            // `stripe_residual_of_ray`, its line kept for the view.
+            let make = || {
+                let pose = self.pose(x, v);
+                let (n, d) = self.plane(x);
+                let m = pose.rotation * Vector3::z();
+                StripeLine::new(v3::c(&m), v3::c(&pose.translation.vector), v3::c(&n), d)
+            };
+            let params = camera_params(&cam);
+            let r = self.line_in(&self.stripe_line_value[v], x, v, make, |line| {
+                stripe_residual_on(&params, line, q, v3::c(&ray))
+            });
+            out[0] = r.unwrap_or(f64::NAN) / self.sigma_stripe;
         } else {
+            let pose = self.pose(x, v);
             let w = self.obs.views[v].world_mm[k];
             let q = cam
                 .project(&(pose * Point3::new(w.x, w.y, 0.0)))
@@ -1028,6 +1054,7 @@ fn build<'a>(
             .collect(),
         pose_jac: (0..n_views).map(|_| RefCell::new(None)).collect(),
         stripe_line: (0..n_views).map(|_| RefCell::new(None)).collect(),
+        stripe_line_value: (0..n_views).map(|_| RefCell::new(None)).collect(),
         stripe_duals: (0..n_views).map(|_| RefCell::default()).collect(),
     };
     Ok((problem, x0, fixed))
