@@ -350,7 +350,8 @@ struct Problem<'a> {
 /// anew, where it cost a few thousand instructions to compute.
 #[derive(Debug, Clone, Default)]
 struct StripeDualsAt {
-    key: Vec<f64>,
+    /// The camera's parameters, the pose's ([`Problem::pose_key`]) and the plane's.
+    key: Option<[f64; CAMERA_LEN + 3 * POSE_LEN + 3]>,
     /// Per stripe point: `None` not yet computed at `key`, `Some(None)` no residual there.
     values: Vec<Option<Option<D>>>,
 }
@@ -533,19 +534,16 @@ impl Problem<'_> {
         make: impl FnOnce() -> Option<D>,
     ) -> Option<D> {
         let o = self.layout.plane();
-        let pose_key = self.pose_key(x, v);
+        let mut key = [0.0; CAMERA_LEN + 3 * POSE_LEN + 3];
+        let (camera, rest) = key.split_at_mut(CAMERA_LEN);
+        let (pose, plane) = rest.split_at_mut(3 * POSE_LEN);
+        camera.copy_from_slice(&x[..CAMERA_LEN]);
+        pose.copy_from_slice(&self.pose_key(x, v));
+        plane.copy_from_slice(&x[o..o + 3]);
         let mut cell = self.stripe_duals[v].borrow_mut();
         let at = &mut *cell;
-        let parts = [&x[..CAMERA_LEN], &pose_key[..], &x[o..o + 3]];
-        let same = at.key.len() == CAMERA_LEN + pose_key.len() + 3
-            && same_bits(&at.key[..CAMERA_LEN], parts[0])
-            && same_bits(&at.key[CAMERA_LEN..CAMERA_LEN + pose_key.len()], parts[1])
-            && same_bits(&at.key[CAMERA_LEN + pose_key.len()..], parts[2]);
-        if !same {
-            at.key.clear();
-            for part in parts {
-                at.key.extend_from_slice(part);
-            }
+        if !at.key.is_some_and(|k| same_bits(&k, &key)) {
+            at.key = Some(key);
             at.values.clear();
             at.values.resize(self.obs.stripes[v].len(), None);
         }
