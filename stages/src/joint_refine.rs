@@ -598,35 +598,11 @@ fn stripe_residual_of_ray(
     q: Vector2<f64>,
     ray: Vector3<f64>,
 ) -> Option<f64> {
-    let m = pose_cam_world.rotation * Vector3::z();
-    let t = pose_cam_world.translation.vector;
-    stripe_residual_model(
-        &camera_params(camera),
-        v3::c(&m),
-        v3::c(&t),
-        v3::c(normal),
-        d_mm,
-        q,
-        v3::c(&ray),
-    )
+    let line = StripeLine::of_view(pose_cam_world, normal, d_mm)?;
+    stripe_residual_on(&camera_params(camera), &line, q, v3::c(&ray))
 }
 
-/// The stripe residual over any [`Real`] (f64, or dual numbers for the Jacobian): camera
-/// parameters as [`camera_params`], the board's normal `m_c` and origin `t_mm` in the camera
-/// frame, the laser plane `n·p + d = 0`, the pixel `q` and its viewing ray.
-fn stripe_residual_model<T: Real>(
-    cam: &[T; CAMERA_LEN],
-    m: [T; 3],
-    t: [T; 3],
-    normal: [T; 3],
-    d_mm: T,
-    q: Vector2<f64>,
-    ray: [T; 3],
-) -> Option<T> {
-    stripe_residual_on(cam, &StripeLine::new(m, t, normal, d_mm)?, q, ray)
-}
-
-/// What every stripe point of a view shares in [`stripe_residual_model`]: the board plane
+/// What every stripe point of a view shares in [`stripe_residual`]: the board plane
 /// `m·p = m·t`, the laser plane, and the board's direction `g` across their line of
 /// intersection. The Jacobian computes it once per view and linearisation on dual numbers, a
 /// third of a stripe point's arithmetic.
@@ -638,6 +614,16 @@ struct StripeLine<T> {
     d_mm: T,
     g: [T; 3],
     normal_dot_g: T,
+}
+
+impl StripeLine<f64> {
+    /// The line of the board at `pose_cam_world` (its normal `m_c` and origin `t_mm` in the
+    /// camera frame) and the laser plane `n·p + d = 0`.
+    fn of_view(pose_cam_world: &Iso3, normal: &Vector3<f64>, d_mm: f64) -> Option<Self> {
+        let m = pose_cam_world.rotation * Vector3::z();
+        let t = pose_cam_world.translation.vector;
+        Self::new(v3::c(&m), v3::c(&t), v3::c(normal), d_mm)
+    }
 }
 
 impl<T: Real> StripeLine<T> {
@@ -660,7 +646,8 @@ impl<T: Real> StripeLine<T> {
     }
 }
 
-/// [`stripe_residual_model`] on a view's [`StripeLine`].
+/// The stripe residual over any [`Real`] (f64, or dual numbers for the Jacobian) on a view's
+/// [`StripeLine`]: camera parameters as [`camera_params`], the pixel `q` and its viewing ray.
 fn stripe_residual_on<T: Real>(
     cam: &[T; CAMERA_LEN],
     line: &StripeLine<T>,
@@ -775,10 +762,8 @@ impl Residuals for Problem<'_> {
             let ray = Vector3::new(nrm.x, nrm.y, 1.0);
             // `stripe_residual_of_ray`, its line kept for the view.
             let make = || {
-                let pose = self.pose(x, v);
                 let (n, d) = self.plane(x);
-                let m = pose.rotation * Vector3::z();
-                StripeLine::new(v3::c(&m), v3::c(&pose.translation.vector), v3::c(&n), d)
+                StripeLine::of_view(&self.pose(x, v), &n, d)
             };
             let params = camera_params(&cam);
             let r = self.line_in(&self.stripe_line_value[v], x, v, make, |line| {
