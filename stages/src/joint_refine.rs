@@ -429,7 +429,12 @@ impl Problem<'_> {
     }
 
     fn pose(&self, x: &[f64], v: usize) -> Iso3 {
-        self.pose_memo[v].get(self.pose_key(x, v), |_| self.compose_pose(x, v))
+        self.pose_at(&self.pose_key(x, v), x, v)
+    }
+
+    /// [`Problem::pose`] where the pose's key is already known.
+    fn pose_at(&self, key: &[f64; 3 * POSE_LEN], x: &[f64], v: usize) -> Iso3 {
+        self.pose_memo[v].get(*key, |_| self.compose_pose(x, v))
     }
 
     fn compose_pose(&self, x: &[f64], v: usize) -> Iso3 {
@@ -452,15 +457,21 @@ impl Problem<'_> {
         }
     }
 
-    /// The view's [`PoseJacobian`] at `x`, computed once per linearisation.
-    fn with_pose_jacobian<R>(&self, x: &[f64], v: usize, f: impl FnOnce(&PoseJacobian) -> R) -> R {
+    /// The view's [`PoseJacobian`] at `x`, computed once per linearisation; `key` is the
+    /// pose's ([`Problem::pose_key`]), which a block computes once for all it asks.
+    fn with_pose_jacobian<R>(
+        &self,
+        key: &[f64; 3 * POSE_LEN],
+        x: &[f64],
+        v: usize,
+        f: impl FnOnce(&PoseJacobian) -> R,
+    ) -> R {
         let deps = &self.pose_deps[v];
-        let key = self.pose_key(x, v);
         let mut cell = self.pose_jac[v].borrow_mut();
-        if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, &key)) {
+        if let Some(c) = cell.as_ref().filter(|c| same_bits(&c.key, key)) {
             return f(c);
         }
-        let pose = self.pose(x, v);
+        let pose = self.pose_at(key, x, v);
         let rot_inv = pose.rotation.inverse();
         let delta = |a: &Iso3| {
             let rot = a.rotation * rot_inv;
@@ -481,7 +492,11 @@ impl Problem<'_> {
                 row[i] = (p - m) / (2.0 * h);
             }
         }
-        f(cell.insert(PoseJacobian { key, pose, d_delta }))
+        f(cell.insert(PoseJacobian {
+            key: *key,
+            pose,
+            d_delta,
+        }))
     }
 
     /// `with` applied to view `v`'s [`StripeLine`] on dual numbers at `x`, which `make` gives
@@ -491,26 +506,27 @@ impl Problem<'_> {
     /// of a session's thousands of stripe points.
     fn with_stripe_line<R>(
         &self,
+        pose_key: &[f64; 3 * POSE_LEN],
         x: &[f64],
         v: usize,
         make: impl FnOnce() -> Option<StripeLine<D>>,
         with: impl FnOnce(&StripeLine<D>) -> Option<R>,
     ) -> Option<R> {
-        self.line_in(&self.stripe_line[v], x, v, make, with)
+        self.line_in(&self.stripe_line[v], pose_key, x, make, with)
     }
 
-    /// `with` applied to the line `cell` keeps for view `v`, made anew by `make` when the pose's
-    /// or the plane's parameters have moved.
+    /// `with` applied to the line `cell` keeps for a view, made anew by `make` when the pose's
+    /// parameters (`pose_key`, [`Problem::pose_key`]) or the plane's have moved.
     fn line_in<T, R>(
         &self,
         cell: &RefCell<Option<StripeLineAt<T>>>,
+        pose_key: &[f64; 3 * POSE_LEN],
         x: &[f64],
-        v: usize,
         make: impl FnOnce() -> Option<StripeLine<T>>,
         with: impl FnOnce(&StripeLine<T>) -> Option<R>,
     ) -> Option<R> {
         let mut key = [0.0; 3 * POSE_LEN + 3];
-        key[..3 * POSE_LEN].copy_from_slice(&self.pose_key(x, v));
+        key[..3 * POSE_LEN].copy_from_slice(pose_key);
         let o = self.layout.plane();
         key[3 * POSE_LEN..].copy_from_slice(&x[o..o + 3]);
         let mut cell = cell.borrow_mut();
@@ -525,9 +541,11 @@ impl Problem<'_> {
     }
 
     /// Stripe point `k` of view `v` on dual numbers at `x` ([`StripeDualsAt`]): the one kept
-    /// where the camera, the pose's parameters and the plane are as they were, else `make`'s.
+    /// where the camera, the pose's parameters (`pose_key`) and the plane are as they were,
+    /// else `make`'s.
     fn stripe_dual(
         &self,
+        pose_key: &[f64; 3 * POSE_LEN],
         x: &[f64],
         v: usize,
         k: usize,
@@ -538,7 +556,7 @@ impl Problem<'_> {
         let (camera, rest) = key.split_at_mut(CAMERA_LEN);
         let (pose, plane) = rest.split_at_mut(3 * POSE_LEN);
         camera.copy_from_slice(&x[..CAMERA_LEN]);
-        pose.copy_from_slice(&self.pose_key(x, v));
+        pose.copy_from_slice(pose_key);
         plane.copy_from_slice(&x[o..o + 3]);
         let mut cell = self.stripe_duals[v].borrow_mut();
         let at = &mut *cell;
@@ -761,12 +779,13 @@ impl Residuals for Problem<'_> {
             });
             let ray = Vector3::new(nrm.x, nrm.y, 1.0);
             // `stripe_residual_of_ray`, its line kept for the view.
+            let pose_key = self.pose_key(x, v);
             let make = || {
                 let (n, d) = self.plane(x);
-                StripeLine::of_view(&self.pose(x, v), &n, d)
+                StripeLine::of_view(&self.pose_at(&pose_key, x, v), &n, d)
             };
             let params = camera_params(&cam);
-            let r = self.line_in(&self.stripe_line_value[v], x, v, make, |line| {
+            let r = self.line_in(&self.stripe_line_value[v], &pose_key, x, make, |line| {
                 stripe_residual_on(&params, line, q, v3::c(&ray))
             });
             out[0] = r.unwrap_or(f64::NAN) / self.sigma_stripe;
@@ -804,7 +823,9 @@ impl Residuals for Problem<'_> {
             let q = v3::add(p, v3::cross(omega, p));
             if with_tau { v3::add(q, tau) } else { q }
         };
-        let pose = || self.with_pose_jacobian(x, v, |pj| pj.pose);
+        // The pose's key, built once for every cache the block asks.
+        let pose_key = self.pose_key(x, v);
+        let pose = || self.with_pose_jacobian(&pose_key, x, v, |pj| pj.pose);
         // The block's residuals (one or two) before whitening.
         let (values, sigma): (Option<([D; 2], usize)>, f64) = match kind {
             Kind::Circle => {
@@ -833,7 +854,7 @@ impl Residuals for Problem<'_> {
                 (q, self.sigma_circle)
             }
             Kind::Stripe => {
-                let value = self.stripe_dual(x, v, k, || {
+                let value = self.stripe_dual(&pose_key, x, v, k, || {
                     let q = self.obs.stripes[v][k];
                     let mut key = [0.0; CAMERA_LEN];
                     key.copy_from_slice(&x[..CAMERA_LEN]);
@@ -870,7 +891,7 @@ impl Residuals for Problem<'_> {
                             let t = moved(&pose.translation.vector, true);
                             StripeLine::new(m, t, normal, d_mm)
                         };
-                        self.with_stripe_line(x, v, make, |line| {
+                        self.with_stripe_line(&pose_key, x, v, make, |line| {
                             stripe_residual_dual(&key, line, q, ray)
                         })
                     })
@@ -896,7 +917,7 @@ impl Residuals for Problem<'_> {
         let n_pose = self.pose_deps[v].len();
         let cam_end = CAMERA_LEN.min(params.len());
         let pose_end = (CAMERA_LEN + n_pose).min(params.len());
-        self.with_pose_jacobian(x, v, |pj| {
+        self.with_pose_jacobian(&pose_key, x, v, |pj| {
             for (i, val) in values[..len].iter().enumerate() {
                 r[i] = val.v / sigma;
                 let g = val.d.map(|x| x / sigma);
@@ -1062,13 +1083,7 @@ pub fn kept_duals_agree(obs: Observations<'_>, start: &Start, params: &Params) -
     kept.push_priors(&fixed);
     fresh.push_priors(&fixed);
     let (slot, free) = lm::slots(kept.n_params(), &fixed);
-    let bits = |(jtj, jtr, cost): (DMatrix<f64>, nalgebra::DVector<f64>, f64)| -> Vec<u64> {
-        jtj.iter()
-            .chain(jtr.iter())
-            .chain([&cost])
-            .map(|v| v.to_bits())
-            .collect()
-    };
+    let bits = lm::linearisation_bits;
     lm::linearise(&kept, &x0, &slot, free.len());
     for p in [&mut kept, &mut fresh] {
         p.sigma_circle *= 0.6;

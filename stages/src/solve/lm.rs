@@ -151,6 +151,16 @@ pub fn cost(problem: &impl Residuals, x: &[f64]) -> f64 {
     c
 }
 
+/// The bits of a [`linearise`] result (`JᵀJ`, `Jᵀr`, then the cost), for checks that two ways
+/// of forming a linearisation agree to the bit.
+pub(crate) fn linearisation_bits((jtj, jtr, cost): (DMatrix<f64>, DVector<f64>, f64)) -> Vec<u64> {
+    jtj.iter()
+        .chain(jtr.iter())
+        .chain([&cost])
+        .map(|v| v.to_bits())
+        .collect()
+}
+
 /// Gradient-side quantities at x: `JᵀJ`, `Jᵀr`, cost. `slot[j]` maps a parameter to its free
 /// position or `usize::MAX` if fixed.
 ///
@@ -969,13 +979,7 @@ mod tests {
             refuse: 300,
         };
         let x = [2.0, -1.0, 0.1];
-        let bits = |(jtj, jtr, c): (DMatrix<f64>, DVector<f64>, f64)| -> Vec<u64> {
-            jtj.iter()
-                .chain(jtr.iter())
-                .chain([&c])
-                .map(|v| v.to_bits())
-                .collect()
-        };
+        let bits = linearisation_bits;
         for fixed in [[false; 3], [false, true, false]] {
             let (slot, free) = slots(3, &fixed);
             p.rows = true;
