@@ -9,7 +9,7 @@
 //!
 //! Intensities are grey levels on the 8-bit scale until [`quantise`].
 
-use nalgebra::{Point3, Vector2, Vector3};
+use nalgebra::{Matrix3, Point3, Vector2, Vector3};
 use rayon::prelude::*;
 use robocal_stages::camera::Camera;
 use robocal_stages::geometry::Iso3;
@@ -72,8 +72,10 @@ impl RayLut {
     /// The exact normalised coordinates of any image point: bilinear interpolation of the
     /// table as a start, then a Newton step on the distortion model.
     pub fn at(&self, u: f64, v: f64) -> Vector2<f64> {
-        let iu = (u.floor().max(0.0) as usize).min(self.width - 2);
-        let iv = (v.floor().max(0.0) as usize).min(self.height - 2);
+        // The cell: `u.floor().max(0.0) as usize`, which the conversion is (it truncates, which
+        // is the floor from 0 up, and gives 0 below 0 and for NaN) without a call of `floor`.
+        let iu = (u as usize).min(self.width - 2);
+        let iv = (v as usize).min(self.height - 2);
         let (fu, fv) = (u - iu as f64, v - iv as f64);
         let r = |a: usize, b: usize| self.rays[b * self.width + a];
         let start = r(iu, iv) * ((1.0 - fu) * (1.0 - fv))
@@ -100,36 +102,82 @@ impl RayLut {
 /// The printed sheet extends this many pitches beyond the outer circle centres.
 pub const BOARD_MARGIN_PITCHES: f64 = 1.5;
 
-/// The printed board and the table around it, in world coordinates on z = 0.
-struct Print<'a> {
-    cell: &'a Cell,
+/// The printed board and the table around it, in world coordinates on z = 0. What a sample
+/// asks of the target (its extent, the albedos, each circle's radius) is worked out once: an
+/// edge pixel takes 256 samples.
+struct Print {
+    pitch_mm: f64,
     margin_mm: f64,
+    /// The outer circle centres' extent, mm: `(cols − 1)·pitch`, `(rows − 1)·pitch`.
+    extent_mm: (f64, f64),
+    /// The last column and row, as the nearest centre is clamped to them.
+    last: (f64, f64),
+    ink: f64,
+    paper: f64,
+    table: f64,
+    /// Radius of the circle in cell (row, col), mm, at `row · cols + col`.
+    radius_mm: Vec<f64>,
+    cols: usize,
 }
 
-impl Print<'_> {
-    /// Albedo at (x, y) on z = 0, and the distance (mm) to the nearest albedo edge.
-    fn albedo(&self, x: f64, y: f64) -> (f64, f64) {
-        let t = &self.cell.target;
-        let look = &self.cell.look;
-        let (w, h) = (
-            f64::from(t.cols - 1) * t.pitch_mm,
-            f64::from(t.rows - 1) * t.pitch_mm,
-        );
-        let m = self.margin_mm;
-        let border = (x + m).min(w + m - x).min(y + m).min(h + m - y);
-        if border < 0.0 {
-            return (look.table_albedo, -border);
-        }
+impl Print {
+    fn new(cell: &Cell) -> Self {
+        let t = &cell.target;
+        let look = &cell.look;
         let (ink, paper) = match t.polarity {
             Polarity::DarkOnLight => (look.dark_albedo, look.light_albedo),
             Polarity::LightOnDark => (look.light_albedo, look.dark_albedo),
         };
-        let c = (x / t.pitch_mm).round().clamp(0.0, f64::from(t.cols - 1));
-        let r = (y / t.pitch_mm).round().clamp(0.0, f64::from(t.rows - 1));
-        let radius = t.circle_diameter_mm(r as u32, c as u32) / 2.0;
-        let d = ((x - c * t.pitch_mm).powi(2) + (y - r * t.pitch_mm).powi(2)).sqrt();
+        let radius_mm = (0..t.rows)
+            .flat_map(|r| (0..t.cols).map(move |c| (r, c)))
+            .map(|(r, c)| t.circle_diameter_mm(r, c) / 2.0)
+            .collect();
+        Self {
+            pitch_mm: t.pitch_mm,
+            margin_mm: BOARD_MARGIN_PITCHES * t.pitch_mm,
+            extent_mm: (
+                f64::from(t.cols - 1) * t.pitch_mm,
+                f64::from(t.rows - 1) * t.pitch_mm,
+            ),
+            last: (f64::from(t.cols - 1), f64::from(t.rows - 1)),
+            ink,
+            paper,
+            table: look.table_albedo,
+            radius_mm,
+            cols: t.cols as usize,
+        }
+    }
+
+    /// Albedo at (x, y) on z = 0, and the distance (mm) to the nearest albedo edge.
+    fn albedo(&self, x: f64, y: f64) -> (f64, f64) {
+        let (w, h) = self.extent_mm;
+        let m = self.margin_mm;
+        let border = (x + m).min(w + m - x).min(y + m).min(h + m - y);
+        if border < 0.0 {
+            return (self.table, -border);
+        }
+        let c = round(x / self.pitch_mm).clamp(0.0, self.last.0);
+        let r = round(y / self.pitch_mm).clamp(0.0, self.last.1);
+        let radius = self.radius_mm[r as usize * self.cols + c as usize];
+        let d = ((x - c * self.pitch_mm).powi(2) + (y - r * self.pitch_mm).powi(2)).sqrt();
         let edge = (d - radius).abs().min(border);
-        (if d < radius { ink } else { paper }, edge)
+        (if d < radius { self.ink } else { self.paper }, edge)
+    }
+}
+
+/// `x.round()` (half away from zero) for |x| < 2⁵², without the call to `round` that the
+/// baseline x86-64 target makes of it: the conversions truncate exactly there, and `x − t` is
+/// exact. Beyond that range (never on the board), and for NaN, it is `x.round()` itself.
+fn round(x: f64) -> f64 {
+    if x.abs() >= 4_503_599_627_370_496.0 || x.is_nan() {
+        return x.round();
+    }
+    // The sign copied so that a zero is −0 below 0, as `round` gives it.
+    let t = (x as i64 as f64).copysign(x);
+    if (x - t).abs() >= 0.5 {
+        t + x.signum()
+    } else {
+        t
     }
 }
 
@@ -217,29 +265,36 @@ where
 /// The board plane seen from a pose: ray → world point on z = 0, and the pixel's footprint.
 struct BoardView<'a> {
     cell: &'a Cell,
-    pose_cam_world: &'a Iso3,
+    /// The camera's rotation in the world frame and the world's in the camera frame, as
+    /// matrices (every sample's ray and point is turned by them), and the pose's translation.
+    rot_world_cam: Matrix3<f64>,
+    rot_cam_world: Matrix3<f64>,
+    t_cam_world_mm: Vector3<f64>,
     centre_w: Vector3<f64>,
-    print: Print<'a>,
+    print: Print,
 }
 
 impl<'a> BoardView<'a> {
-    fn new(cell: &'a Cell, pose_cam_world: &'a Iso3) -> Self {
+    fn new(cell: &'a Cell, pose_cam_world: &Iso3) -> Self {
         let centre_w = pose_cam_world.inverse().translation.vector;
         Self {
             cell,
-            pose_cam_world,
+            rot_world_cam: pose_cam_world
+                .rotation
+                .inverse()
+                .to_rotation_matrix()
+                .into_inner(),
+            rot_cam_world: pose_cam_world.rotation.to_rotation_matrix().into_inner(),
+            t_cam_world_mm: pose_cam_world.translation.vector,
             centre_w,
-            print: Print {
-                cell,
-                margin_mm: BOARD_MARGIN_PITCHES * cell.target.pitch_mm,
-            },
+            print: Print::new(cell),
         }
     }
 
     /// World point hit by the normalised ray `n`, its distance along the ray, and the cosine
     /// of the viewing angle; `None` if the ray misses the plane.
     fn hit(&self, n: Vector2<f64>) -> Option<(Vector3<f64>, f64, f64)> {
-        let dir_w = self.pose_cam_world.rotation.inverse() * Vector3::new(n.x, n.y, 1.0);
+        let dir_w = self.rot_world_cam * Vector3::new(n.x, n.y, 1.0);
         if dir_w.z <= 1e-9 {
             return None;
         }
@@ -247,6 +302,16 @@ impl<'a> BoardView<'a> {
         let p = self.centre_w + dir_w * s;
         let len = dir_w.norm();
         Some((p, s * len, dir_w.z / len))
+    }
+
+    /// A world point in the camera frame.
+    fn to_camera(&self, p_w: &Vector3<f64>) -> Vector3<f64> {
+        self.rot_cam_world * p_w + self.t_cam_world_mm
+    }
+
+    /// A camera-frame point in the world frame.
+    fn to_world(&self, p_c: &Vector3<f64>) -> Vector3<f64> {
+        self.rot_world_cam * (p_c - self.t_cam_world_mm)
     }
 
     /// Footprint of one pixel on the plane, mm (generous: it is used to find edge pixels).
@@ -331,7 +396,7 @@ pub fn stripe_image(cell: &Cell, lut: &RayLut, pose_cam_world: &Iso3) -> (Frame,
         Some((p, range, cosv)) => {
             let fp = view.footprint(range, cosv);
             let (albedo, edge) = view.print.albedo(p.x, p.y);
-            let p_c = (pose_cam_world * Point3::from(p)).coords;
+            let p_c = view.to_camera(&p);
             let near_stripe = plane_distance(cell, &p_c).abs() < 6.0 * sigma + 2.0 * fp;
             let samples = if edge < fp {
                 EDGE_SAMPLES
@@ -396,9 +461,7 @@ pub fn scan_image(
     let surface = |n: Vector2<f64>| -> Option<(Vector3<f64>, Vector3<f64>, f64, bool)> {
         let dir = Vector3::new(n.x, n.y, 1.0);
         let ts = ray_sphere(&Vector3::zeros(), &dir, &centre_c, radius_mm);
-        let tt = view
-            .hit(n)
-            .map(|(p, _, _)| (pose_cam_world * Point3::from(p)).coords.z);
+        let tt = view.hit(n).map(|(p, _, _)| view.to_camera(&p).z);
         match (ts, tt) {
             (Some(ts), tt) if tt.is_none_or(|t| ts <= t) => {
                 let p = dir * ts;
@@ -406,7 +469,7 @@ pub fn scan_image(
             }
             (_, Some(t)) => {
                 let p = dir * t;
-                let pw = pose_cam_world.inverse() * Point3::from(p);
+                let pw = view.to_world(&p);
                 Some((p, table_normal_c, view.print.albedo(pw.x, pw.y).0, false))
             }
             _ => None,
@@ -529,6 +592,35 @@ pub fn quantise(frame: &Frame, pixel_sigma: f64, bits: u8, rng: &mut Rng) -> Vec
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_is_the_standard_round() {
+        let mut x: f64 = 0.0;
+        let mut cases = vec![
+            0.5,
+            -0.5,
+            1.5,
+            2.5,
+            -2.5,
+            0.499_999_999_999_999_94,
+            -0.499_999_999_999_999_94,
+            -0.0,
+            4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for k in 0..10_000 {
+            x = (x * 1.618_033_988 + 0.377) % 97.0 - 40.0;
+            cases.push(x);
+            cases.push(f64::from(k) * 0.5 - 2500.0);
+        }
+        for x in cases {
+            assert_eq!(round(x).to_bits(), x.round().to_bits(), "{x:e}");
+        }
+        assert!(round(f64::NAN).is_nan());
+    }
 
     #[test]
     fn sub_pixel_rays_are_the_exact_inverse() {
