@@ -108,9 +108,8 @@ pub const BOARD_MARGIN_PITCHES: f64 = 1.5;
 struct Print {
     pitch_mm: f64,
     margin_mm: f64,
-    /// The outer circle centres' extent, mm: `(cols − 1)·pitch`, `(rows − 1)·pitch`.
-    extent_mm: (f64, f64),
-    /// The last column and row, as the nearest centre is clamped to them.
+    /// The last column and row, as the nearest centre is clamped to them; times the pitch,
+    /// the outer circle centres' extent.
     last: (f64, f64),
     ink: f64,
     paper: f64,
@@ -135,10 +134,6 @@ impl Print {
         Self {
             pitch_mm: t.pitch_mm,
             margin_mm: BOARD_MARGIN_PITCHES * t.pitch_mm,
-            extent_mm: (
-                f64::from(t.cols - 1) * t.pitch_mm,
-                f64::from(t.rows - 1) * t.pitch_mm,
-            ),
             last: (f64::from(t.cols - 1), f64::from(t.rows - 1)),
             ink,
             paper,
@@ -150,7 +145,7 @@ impl Print {
 
     /// Albedo at (x, y) on z = 0, and the distance (mm) to the nearest albedo edge.
     fn albedo(&self, x: f64, y: f64) -> (f64, f64) {
-        let (w, h) = self.extent_mm;
+        let (w, h) = (self.last.0 * self.pitch_mm, self.last.1 * self.pitch_mm);
         let m = self.margin_mm;
         let border = (x + m).min(w + m - x).min(y + m).min(h + m - y);
         if border < 0.0 {
