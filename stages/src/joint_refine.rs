@@ -814,6 +814,11 @@ impl Residuals for Problem<'_> {
     /// differences took one per parameter (24 for a stripe point).
     fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
         let (v, k, kind) = self.blocks[b];
+        if let Kind::Prior(j) = kind {
+            r[0] = x[self.layout.kin() + j] / self.theta0_prior_sd_deg;
+            jac[0] = 1.0 / self.theta0_prior_sd_deg;
+            return true;
+        }
         let cam = camera_from(&x[..CAMERA_LEN]);
         let omega: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_OMEGA + i));
         let tau: [D; 3] = std::array::from_fn(|i| D::var(0.0, SEED_TAU + i));
@@ -827,82 +832,74 @@ impl Residuals for Problem<'_> {
         let pose_key = self.pose_key(x, v);
         let pose = || self.with_pose_jacobian(&pose_key, x, v, |pj| pj.pose);
         // The block's residuals (one or two) before whitening.
-        let (values, sigma): (Option<([D; 2], usize)>, f64) = match kind {
-            Kind::Circle => {
-                let w = self.obs.views[v].world_mm[k];
-                let p = (pose() * Point3::new(w.x, w.y, 0.0)).coords;
-                let m = self.circles[v][k];
-                let mut c = [0.0; CAMERA_LEN];
-                c.copy_from_slice(&x[..CAMERA_LEN]);
-                // The pixel's derivatives in closed form, by the camera and by the point; the
-                // point moves by δ as p + ω × p + τ, so ∂p/∂ω = −[p]× and ∂p/∂τ = I.
-                let q = camera::project_with_jacobian(&c, &p).map(|(q, dc, dp)| {
-                    let dp_domega = -p.cross_matrix();
-                    let residual = |i: usize, observed: f64| D {
-                        v: q[i] - observed,
-                        d: std::array::from_fn(|s| match s {
-                            SEED_CAM..SEED_OMEGA => dc[i][s - SEED_CAM],
-                            SEED_OMEGA..SEED_TAU => (0..3)
-                                .map(|j| dp[i][j] * dp_domega[(j, s - SEED_OMEGA)])
-                                .sum(),
-                            SEED_TAU..SEED_PLANE => dp[i][s - SEED_TAU],
-                            _ => 0.0,
-                        }),
-                    };
-                    ([residual(0, m.x), residual(1, m.y)], 2)
-                });
-                (q, self.sigma_circle)
-            }
-            Kind::Stripe => {
-                let value = self.stripe_dual(&pose_key, x, v, k, || {
-                    let q = self.obs.stripes[v][k];
-                    let mut key = [0.0; CAMERA_LEN];
-                    key.copy_from_slice(&x[..CAMERA_LEN]);
-                    let nrm = self.ray_memo[v].get(k).map(|memo| {
-                        memo.get(key, |base| {
-                            let d = cam.pixel_to_distorted(q);
-                            cam.distortion
-                                .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
-                                .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
-                        })
-                    });
-                    nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
-                        // The ray's derivative by the camera, from the undistortion's implicit
-                        // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
-                        // (its value stays the solution), the equation's derivatives in closed
-                        // form; they are the camera's slots alone.
-                        let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
-                        let de = camera::undistortion_jacobian(&key, q, nrm);
-                        let ray_xy: [D; 2] = std::array::from_fn(|i| D {
-                            v: nrm[i],
-                            d: std::array::from_fn(|s| {
-                                -(j_inv[(i, 0)] * camera_slot(&de[0], s)
-                                    + j_inv[(i, 1)] * camera_slot(&de[1], s))
-                            }),
-                        });
-                        let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
-                        let make = || {
-                            let o = self.layout.plane();
-                            let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
-                            let normal = self.np.normal_model(ab[0], ab[1]);
-                            let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
-                            let pose = pose();
-                            let m = moved(&(pose.rotation * Vector3::z()), false);
-                            let t = moved(&pose.translation.vector, true);
-                            StripeLine::new(m, t, normal, d_mm)
-                        };
-                        self.with_stripe_line(&pose_key, x, v, make, |line| {
-                            stripe_residual_dual(&key, line, q, ray)
-                        })
+        let (values, sigma): (Option<([D; 2], usize)>, f64) = if kind == Kind::Circle {
+            let w = self.obs.views[v].world_mm[k];
+            let p = (pose() * Point3::new(w.x, w.y, 0.0)).coords;
+            let m = self.circles[v][k];
+            let mut c = [0.0; CAMERA_LEN];
+            c.copy_from_slice(&x[..CAMERA_LEN]);
+            // The pixel's derivatives in closed form, by the camera and by the point; the
+            // point moves by δ as p + ω × p + τ, so ∂p/∂ω = −[p]× and ∂p/∂τ = I.
+            let q = camera::project_with_jacobian(&c, &p).map(|(q, dc, dp)| {
+                let dp_domega = -p.cross_matrix();
+                let residual = |i: usize, observed: f64| D {
+                    v: q[i] - observed,
+                    d: std::array::from_fn(|s| match s {
+                        SEED_CAM..SEED_OMEGA => dc[i][s - SEED_CAM],
+                        SEED_OMEGA..SEED_TAU => (0..3)
+                            .map(|j| dp[i][j] * dp_domega[(j, s - SEED_OMEGA)])
+                            .sum(),
+                        SEED_TAU..SEED_PLANE => dp[i][s - SEED_TAU],
+                        _ => 0.0,
+                    }),
+                };
+                ([residual(0, m.x), residual(1, m.y)], 2)
+            });
+            (q, self.sigma_circle)
+        } else {
+            let value = self.stripe_dual(&pose_key, x, v, k, || {
+                let q = self.obs.stripes[v][k];
+                let mut key = [0.0; CAMERA_LEN];
+                key.copy_from_slice(&x[..CAMERA_LEN]);
+                let nrm = self.ray_memo[v].get(k).map(|memo| {
+                    memo.get(key, |base| {
+                        let d = cam.pixel_to_distorted(q);
+                        cam.distortion
+                            .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
+                            .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
                     })
                 });
-                (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
-            }
-            Kind::Prior(j) => {
-                r[0] = x[self.layout.kin() + j] / self.theta0_prior_sd_deg;
-                jac[0] = 1.0 / self.theta0_prior_sd_deg;
-                return true;
-            }
+                nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
+                    // The ray's derivative by the camera, from the undistortion's implicit
+                    // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
+                    // (its value stays the solution), the equation's derivatives in closed
+                    // form; they are the camera's slots alone.
+                    let j_inv = cam.distortion.jacobian(nrm).try_inverse()?;
+                    let de = camera::undistortion_jacobian(&key, q, nrm);
+                    let ray_xy: [D; 2] = std::array::from_fn(|i| D {
+                        v: nrm[i],
+                        d: std::array::from_fn(|s| {
+                            -(j_inv[(i, 0)] * camera_slot(&de[0], s)
+                                + j_inv[(i, 1)] * camera_slot(&de[1], s))
+                        }),
+                    });
+                    let ray = [ray_xy[0], ray_xy[1], D::c(1.0)];
+                    let make = || {
+                        let o = self.layout.plane();
+                        let ab = [D::var(x[o], SEED_PLANE), D::var(x[o + 1], SEED_PLANE + 1)];
+                        let normal = self.np.normal_model(ab[0], ab[1]);
+                        let d_mm = D::var(x[o + 2], SEED_PLANE + 2);
+                        let pose = pose();
+                        let m = moved(&(pose.rotation * Vector3::z()), false);
+                        let t = moved(&pose.translation.vector, true);
+                        StripeLine::new(m, t, normal, d_mm)
+                    };
+                    self.with_stripe_line(&pose_key, x, v, make, |line| {
+                        stripe_residual_dual(&key, line, q, ray)
+                    })
+                })
+            });
+            (value.map(|r| ([r, D::c(0.0)], 1)), self.sigma_stripe)
         };
         let params = &self.block_params[b];
         let n_res = r.len();
