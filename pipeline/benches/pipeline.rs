@@ -10,6 +10,10 @@
 //!   holds on the same machine state.
 //! - `archive/run_8`: `robocal run` over 8 sessions, in parallel on RAYON_NUM_THREADS.
 //! - `growth/{scan_frames,poses,pixels}/N`: `session/calibrate` as one of them varies.
+//! - `inflate/{fdeflate,zlib_rs,miniz_oxide}`: the session's compressed image data (every PNG's
+//!   IDAT stream) inflated by the inflater the PNG decoder uses (fdeflate) and by the two other
+//!   pure-Rust ones, each into a buffer of its own and none checking the Adler-32 (the decoder
+//!   does not): whether another inflater would lower the decode floor.
 //!
 //! ```sh
 //! cargo bench -p robocal --bench pipeline                          # everything (~15 min)
@@ -474,7 +478,83 @@ fn growth(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, stages, session, archive, growth);
+/// A PNG file's zlib stream (its IDAT chunks joined) and the size it inflates to (one filter
+/// byte a row, then the row's bytes: 8-bit grey, not interlaced, as the simulator writes).
+fn idat_stream(path: &Path) -> (Vec<u8>, usize) {
+    let png = std::fs::read(path).expect("reading a PNG");
+    let be32 =
+        |at: usize| u32::from_be_bytes(png[at..at + 4].try_into().expect("4 bytes")) as usize;
+    let (mut at, mut stream, mut raw_len) = (8, Vec::new(), 0);
+    while at + 8 <= png.len() {
+        let (len, kind) = (be32(at), &png[at + 4..at + 8]);
+        if kind == b"IHDR" {
+            assert_eq!(&png[at + 16..at + 18], &[8, 0], "8-bit grey");
+            raw_len = (be32(at + 8) + 1) * be32(at + 12);
+        }
+        if kind == b"IDAT" {
+            stream.extend_from_slice(&png[at + 8..at + 8 + len]);
+        }
+        at += 12 + len;
+    }
+    (stream, raw_len)
+}
+
+fn inflate(c: &mut Criterion) {
+    let session = Session::read(paper_session()).expect("reading the session");
+    let source = Source::of(&session);
+    let streams: Vec<(Vec<u8>, usize)> = [
+        Some(source.board_images.clone()),
+        source.stripe_images.clone(),
+        source.scan_images.clone(),
+    ]
+    .into_iter()
+    .flatten()
+    .flat_map(|paths| paths.items)
+    .map(|(_, path)| idat_stream(&path))
+    .collect();
+    let mut out = vec![0u8; streams.iter().map(|s| s.1).max().expect("images")];
+    let mut g = c.benchmark_group("inflate");
+    g.sampling_mode(SamplingMode::Flat);
+    g.sample_size(10);
+    g.bench_function("fdeflate", |b| {
+        b.iter(|| {
+            for (stream, len) in &streams {
+                let mut d = fdeflate::Decompressor::new();
+                d.ignore_adler32();
+                let (_, n) = d.read(stream, &mut out[..*len], 0, true).expect("fdeflate");
+                assert_eq!(n, *len);
+            }
+        })
+    });
+    g.bench_function("zlib_rs", |b| {
+        // The raw deflate stream (its 2-byte header and Adler-32 left out): no checksum.
+        let raw = zlib_rs::InflateConfig { window_bits: -15 };
+        b.iter(|| {
+            for (stream, len) in &streams {
+                let body = &stream[2..stream.len() - 4];
+                let (n, rc) = zlib_rs::decompress_slice(&mut out[..*len], body, raw);
+                assert_eq!((n.len(), rc), (*len, zlib_rs::ReturnCode::Ok));
+            }
+        })
+    });
+    g.bench_function("miniz_oxide", |b| {
+        b.iter(|| {
+            for (stream, len) in &streams {
+                let n = miniz_oxide::inflate::decompress_slice_iter_to_slice(
+                    &mut out[..*len],
+                    std::iter::once(stream.as_slice()),
+                    true,
+                    true,
+                )
+                .expect("miniz_oxide");
+                assert_eq!(n, *len);
+            }
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, stages, session, archive, growth, inflate);
 
 /// `criterion_main!`, with the allocator set up first as the `robocal` binary sets it.
 fn main() {

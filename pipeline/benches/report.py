@@ -116,7 +116,7 @@ def main():
     print("| benchmark | median, ms |")
     print("|---|---|")
     rows = {}
-    for group in ["stage", "session", "archive"]:
+    for group in ["stage", "session", "archive", "inflate"]:
         g = root / group
         if not g.is_dir():
             continue
