@@ -218,14 +218,7 @@ fn stages(c: &mut Criterion) {
     // run each n(n+1)/2 times.
     g.sampling_mode(SamplingMode::Flat);
     g.sample_size(10);
-    let all_paths: Vec<ImagePaths> = [
-        Some(p.source.board_images.clone()),
-        p.source.stripe_images.clone(),
-        p.source.scan_images.clone(),
-    ]
-    .into_iter()
-    .flatten()
-    .collect();
+    let all_paths = all_image_paths(&p.source);
     g.bench_function("decode", |b| {
         b.iter(|| {
             for paths in &all_paths {
@@ -371,18 +364,22 @@ fn run_archive(archive: &Path) -> robocal::run::Summary {
     s
 }
 
-fn session(c: &mut Criterion) {
-    let dir = paper_session();
-    let session = Session::read(dir).expect("reading the session");
-    let source = Source::of(&session);
-    let all_paths: Vec<ImagePaths> = [
+/// Every image of a session: the board's, the stripe's and the scan's.
+fn all_image_paths(source: &Source) -> Vec<ImagePaths> {
+    [
         Some(source.board_images.clone()),
         source.stripe_images.clone(),
         source.scan_images.clone(),
     ]
     .into_iter()
     .flatten()
-    .collect();
+    .collect()
+}
+
+fn session(c: &mut Criterion) {
+    let dir = paper_session();
+    let session = Session::read(dir).expect("reading the session");
+    let all_paths = all_image_paths(&Source::of(&session));
     let archive = dir
         .parent()
         .and_then(Path::parent)
@@ -501,17 +498,11 @@ fn idat_stream(path: &Path) -> (Vec<u8>, usize) {
 
 fn inflate(c: &mut Criterion) {
     let session = Session::read(paper_session()).expect("reading the session");
-    let source = Source::of(&session);
-    let streams: Vec<(Vec<u8>, usize)> = [
-        Some(source.board_images.clone()),
-        source.stripe_images.clone(),
-        source.scan_images.clone(),
-    ]
-    .into_iter()
-    .flatten()
-    .flat_map(|paths| paths.items)
-    .map(|(_, path)| idat_stream(&path))
-    .collect();
+    let streams: Vec<(Vec<u8>, usize)> = all_image_paths(&Source::of(&session))
+        .into_iter()
+        .flat_map(|paths| paths.items)
+        .map(|(_, path)| idat_stream(&path))
+        .collect();
     let mut out = vec![0u8; streams.iter().map(|s| s.1).max().expect("images")];
     let mut g = c.benchmark_group("inflate");
     g.sampling_mode(SamplingMode::Flat);
