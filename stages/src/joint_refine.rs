@@ -590,6 +590,22 @@ impl Problem<'_> {
         }
     }
 
+    /// Stripe centre `k` of view `v` undistorted (normalised coordinates) by the camera at `x`,
+    /// kept per camera ([`Problem::ray_memo`]); NaN where undistortion fails (the model folds
+    /// over there), `None` for a centre without a memo.
+    fn stripe_point(&self, cam: &Camera, x: &[f64], v: usize, k: usize) -> Option<Vector2<f64>> {
+        let memo = self.ray_memo[v].get(k)?;
+        let q = self.obs.stripes[v][k];
+        let mut key = [0.0; CAMERA_LEN];
+        key.copy_from_slice(&x[..CAMERA_LEN]);
+        Some(memo.get(key, |base| {
+            let d = cam.pixel_to_distorted(q);
+            cam.distortion
+                .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
+                .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
+        }))
+    }
+
     fn plane(&self, x: &[f64]) -> (Vector3<f64>, f64) {
         let o = self.layout.plane();
         (self.np.normal(Vector2::new(x[o], x[o + 1])), x[o + 2])
@@ -764,19 +780,10 @@ impl Residuals for Problem<'_> {
         let cam = camera_from(&x[..CAMERA_LEN]);
         if kind == Kind::Stripe {
             let q = self.obs.stripes[v][k];
-            let Some(memo) = self.ray_memo[v].get(k) else {
+            let Some(nrm) = self.stripe_point(&cam, x, v, k) else {
                 out[0] = f64::NAN;
                 return;
             };
-            let mut key = [0.0; CAMERA_LEN];
-            key.copy_from_slice(&x[..CAMERA_LEN]);
-            // NaN: undistortion failed (the model folds over there).
-            let nrm = memo.get(key, |base| {
-                let d = cam.pixel_to_distorted(q);
-                cam.distortion
-                    .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
-                    .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
-            });
             let ray = Vector3::new(nrm.x, nrm.y, 1.0);
             // `stripe_residual_of_ray`, its line kept for the view.
             let pose_key = self.pose_key(x, v);
@@ -861,14 +868,7 @@ impl Residuals for Problem<'_> {
                 let q = self.obs.stripes[v][k];
                 let mut key = [0.0; CAMERA_LEN];
                 key.copy_from_slice(&x[..CAMERA_LEN]);
-                let nrm = self.ray_memo[v].get(k).map(|memo| {
-                    memo.get(key, |base| {
-                        let d = cam.pixel_to_distorted(q);
-                        cam.distortion
-                            .undistort_from(d, base.filter(|b| b.x.is_finite()).unwrap_or(d))
-                            .unwrap_or(Vector2::new(f64::NAN, f64::NAN))
-                    })
-                });
+                let nrm = self.stripe_point(&cam, x, v, k);
                 nrm.filter(|n| n.x.is_finite()).and_then(|nrm| {
                     // The ray's derivative by the camera, from the undistortion's implicit
                     // equation distort(n; k) = ((q − c)/f): one Newton step from the solution
