@@ -6,7 +6,7 @@
 //! image, the laser sheet has a thickness and speckle, the sphere shadows the table, and the
 //! robot's joint readings carry encoder noise and θ0 errors.
 //!
-//! Conventions are those of `robocal_stages` (frames, units, pixel origin); see its crate docs.
+//! Conventions are those of `robocal_core` (frames, units, pixel origin); see its crate docs.
 //!
 //! - [`preset`]: the cells we simulate (`paper`, `wide`).
 //! - [`scene`]: camera poses for calibration views and the scan sweep, and joint readings by IK.
@@ -29,7 +29,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     #[error(transparent)]
-    Stages(#[from] robocal_stages::Error),
+    Core(#[from] robocal_core::Error),
     #[error("{0}")]
     Preset(String),
     #[error("cannot place the camera: {0}")]

@@ -7,11 +7,11 @@
 use std::path::Path;
 
 use nalgebra::Vector3;
-use robocal_stages::camera::{Camera, Distortion, Intrinsics};
-use robocal_stages::geometry::{Iso3, iso_from_rotvec};
-use robocal_stages::kinematics::DhChain;
-use robocal_stages::session::truth::Plane;
-use robocal_stages::session::{Markers, Polarity, Reference, Target, parse_robot};
+use robocal_core::camera::{Camera, Distortion, Intrinsics};
+use robocal_core::geometry::{Iso3, iso_from_rotvec};
+use robocal_core::kinematics::DhChain;
+use robocal_core::session::truth::Plane;
+use robocal_core::session::{Markers, Polarity, Reference, Target, parse_robot};
 
 use crate::{Error, Result};
 

@@ -11,9 +11,9 @@
 
 use nalgebra::{Matrix3, Point3, Vector2, Vector3};
 use rayon::prelude::*;
-use robocal_stages::camera::Camera;
-use robocal_stages::geometry::Iso3;
-use robocal_stages::session::Polarity;
+use robocal_core::camera::Camera;
+use robocal_core::geometry::Iso3;
+use robocal_core::session::Polarity;
 
 use crate::Result;
 use crate::preset::Cell;

@@ -17,8 +17,8 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::{UnitQuaternion, Vector3};
-use robocal_stages::geometry::Iso3;
-use robocal_stages::session::Timestamp;
+use robocal_core::geometry::Iso3;
+use robocal_core::session::Timestamp;
 use serde::Deserialize;
 
 use crate::preset::Cell;

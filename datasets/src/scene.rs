@@ -7,8 +7,8 @@
 //! whole board in the image and the laser stripe across the board.
 
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
-use robocal_stages::geometry::Iso3;
-use robocal_stages::kinematics::DhChain;
+use robocal_core::geometry::Iso3;
+use robocal_core::kinematics::DhChain;
 
 use crate::preset::Cell;
 use crate::rng::Rng;

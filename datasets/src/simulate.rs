@@ -9,12 +9,12 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageBuffer, Luma};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
-use robocal_stages::geometry::Iso3;
-use robocal_stages::session::truth::{Noise, Sphere, Truth};
-use robocal_stages::session::write::{
+use robocal_core::geometry::Iso3;
+use robocal_core::session::truth::{Noise, Sphere, Truth};
+use robocal_core::session::write::{
     PoseRow, ScanRow, poses_csv, scan_csv, session_yaml, truth_yaml,
 };
-use robocal_stages::session::{Robot, RobotPose, SessionMeta, Timestamp};
+use robocal_core::session::{Robot, RobotPose, SessionMeta, Timestamp};
 
 use crate::preset::Cell;
 use crate::render::{self, Frame, RayLut};

@@ -3,12 +3,12 @@
 //! scan pixels against the sphere and the table.
 
 use nalgebra::{Point3, Vector2, Vector3};
+use robocal_core::camera::Camera;
+use robocal_core::geometry::Iso3;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::render::{self, Frame, RayLut};
 use robocal_datasets::rng::Rng;
 use robocal_datasets::scene;
-use robocal_stages::camera::Camera;
-use robocal_stages::geometry::Iso3;
 
 fn cells() -> Vec<Cell> {
     ["paper", "wide"]
@@ -48,8 +48,8 @@ fn rendered_centroid(cell: &Cell, frame: &Frame, pose: &Iso3, r: u32, c: u32) ->
     let exact = exact_area_centroid(cell, pose, r, c);
     let look = &cell.look;
     let (ink, paper) = match cell.target.polarity {
-        robocal_stages::session::Polarity::DarkOnLight => (look.dark_albedo, look.light_albedo),
-        robocal_stages::session::Polarity::LightOnDark => (look.light_albedo, look.dark_albedo),
+        robocal_core::session::Polarity::DarkOnLight => (look.dark_albedo, look.light_albedo),
+        robocal_core::session::Polarity::LightOnDark => (look.light_albedo, look.dark_albedo),
     };
     let (ink, paper) = (ink * look.board_level, paper * look.board_level);
     // The window: pixels whose board point lies within the circle's radius plus half the gap to

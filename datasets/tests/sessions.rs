@@ -2,11 +2,11 @@
 
 use std::path::Path;
 
+use robocal_core::session::truth::Truth;
+use robocal_core::session::{RobotColumns, RobotPose, Session};
 use robocal_datasets::preset::Cell;
 use robocal_datasets::scenario::Scenario;
 use robocal_datasets::simulate::{Options, Variant, write_session};
-use robocal_stages::session::truth::Truth;
-use robocal_stages::session::{RobotColumns, RobotPose, Session};
 
 fn small(seed: u64, variant: Variant) -> Options {
     let mut o = Options::new(seed);

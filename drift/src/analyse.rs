@@ -313,6 +313,80 @@ pub fn analyse(mut group: Group, cfg: &Drift) -> Analysis {
     }
 }
 
+/// One parameter's series, as observed: the nights it has a finite value on, and each one's
+/// time, value and reported sd.
+struct Observed {
+    nights: Vec<usize>,
+    t_days: Vec<f64>,
+    value: Vec<f64>,
+    sd: Vec<Option<f64>>,
+}
+
+impl Observed {
+    fn of(g: &Group, raw: &[Option<(f64, Option<f64>)>]) -> Option<Self> {
+        let nights: Vec<usize> = (0..raw.len())
+            .filter(|&i| raw[i].is_some_and(|(v, _)| v.is_finite()))
+            .collect();
+        if nights.is_empty() {
+            return None;
+        }
+        Some(Self {
+            value: nights.iter().filter_map(|&i| raw[i].map(|r| r.0)).collect(),
+            sd: nights
+                .iter()
+                .map(|&i| {
+                    raw[i]
+                        .and_then(|r| r.1)
+                        .filter(|s| s.is_finite() && *s > 0.0)
+                })
+                .collect(),
+            t_days: nights.iter().map(|&i| days(g, i)).collect(),
+            nights,
+        })
+    }
+
+    /// The median of the baseline nights' values (the first value without any).
+    fn baseline(&self, base: &[usize]) -> f64 {
+        let mut b: Vec<f64> = self
+            .nights
+            .iter()
+            .zip(&self.value)
+            .filter(|(i, _)| base.contains(i))
+            .map(|(_, v)| *v)
+            .collect();
+        if b.is_empty() {
+            self.value[0]
+        } else {
+            median(&mut b)
+        }
+    }
+
+    /// The median reported sd (0 without any).
+    fn reported_sd(&self) -> f64 {
+        let mut sds: Vec<f64> = self.sd.iter().flatten().copied().collect();
+        if sds.is_empty() {
+            0.0
+        } else {
+            median(&mut sds)
+        }
+    }
+}
+
+/// What the alerts of a series are phrased with.
+struct Context<'a> {
+    g: &'a Group,
+    p: &'static Parameter,
+    o: &'a Observed,
+    cfg: &'a Drift,
+    unit: String,
+}
+
+impl Context<'_> {
+    fn date(&self, k: usize) -> String {
+        self.g.nights[self.o.nights[k]].date.clone()
+    }
+}
+
 fn one(
     g: &Group,
     p: &'static Parameter,
@@ -320,172 +394,66 @@ fn one(
     base: &[usize],
     cfg: &Drift,
 ) -> Option<Series> {
-    let nights: Vec<usize> = (0..raw.len())
-        .filter(|&i| raw[i].is_some_and(|(v, _)| v.is_finite()))
-        .collect();
-    if nights.is_empty() {
-        return None;
-    }
-    let value: Vec<f64> = nights.iter().filter_map(|&i| raw[i].map(|r| r.0)).collect();
-    let sd: Vec<Option<f64>> = nights
-        .iter()
-        .map(|&i| {
-            raw[i]
-                .and_then(|r| r.1)
-                .filter(|s| s.is_finite() && *s > 0.0)
-        })
-        .collect();
-    let t_days: Vec<f64> = nights.iter().map(|&i| days(g, i)).collect();
-    let mut b: Vec<f64> = nights
-        .iter()
-        .zip(&value)
-        .filter(|(i, _)| base.contains(i))
-        .map(|(_, v)| *v)
-        .collect();
-    let baseline = if b.is_empty() {
-        value[0]
-    } else {
-        median(&mut b)
-    };
+    let o = Observed::of(g, raw)?;
+    let baseline = o.baseline(base);
     let nominal = match p.nominal {
         Nominal::Baseline => baseline,
         Nominal::Zero => 0.0,
     };
-    let deviation: Vec<f64> = value.iter().map(|v| v - nominal).collect();
-    let mut sds: Vec<f64> = sd.iter().flatten().copied().collect();
-    let reported = if sds.is_empty() {
-        0.0
-    } else {
-        median(&mut sds)
-    };
-    let sigma = detect::noise_scale(&value, reported);
+    let deviation: Vec<f64> = o.value.iter().map(|v| v - nominal).collect();
+    let sigma = detect::noise_scale(&o.value, o.reported_sd());
     let spec = StepSpec {
         window: cfg.step.window,
         min_nights: cfg.step.min_nights,
         threshold: cfg.step.threshold,
     };
-    let steps = detect::steps(&t_days, &value, sigma, spec);
+    let steps = detect::steps(&o.t_days, &o.value, sigma, spec);
     let step_idx: Vec<usize> = steps.iter().map(|s| s.index).collect();
-    let trend = detect::trend(&t_days, &value, &step_idx);
+    let trend = detect::trend(&o.t_days, &o.value, &step_idx);
     let tolerance = cfg.tolerances.get(p.name).copied();
-    let unit = p.unit.to_string();
-    let date = |k: usize| g.nights[nights[k]].date.clone();
-    let mut alerts = Vec::new();
-    for s in &steps {
-        alerts.push(Alert {
-            kind: Kind::Step,
-            parameter: p.name,
-            night: nights[s.index],
-            magnitude: s.magnitude,
-            unit: unit.clone(),
-            detail: format!(
-                "level changed by {} {unit} ({:.1} standard errors; noise {} {unit}) from {} on",
-                fmt(s.magnitude),
-                s.z,
-                fmt(sigma),
-                date(s.index)
-            ),
-        });
-    }
-    if let Some(tr) = trend.filter(|_| value.len() >= cfg.trend.min_nights)
+    let c = Context {
+        g,
+        p,
+        o: &o,
+        cfg,
+        unit: p.unit.to_string(),
+    };
+    let mut alerts = step_alerts(&c, &steps, sigma);
+    if let Some(tr) = trend.filter(|_| o.value.len() >= cfg.trend.min_nights)
         && tr.z.abs() >= cfg.trend.threshold_z
     {
-        let first = first_significant(&t_days, &value, &step_idx, cfg, tr.z.signum());
-        let per_unit = format!("{unit}/day");
-        let mut detail = format!(
-            "{} {per_unit} over {} nights (Theil–Sen; Mann–Kendall z {:.1}{})",
-            fmt(tr.slope_per_day),
-            value.len(),
-            tr.z,
-            if step_idx.is_empty() {
-                String::new()
-            } else {
-                format!(", steps taken out: {}", steps.len())
-            }
-        );
-        if let (Some(tol), Some(last)) = (tolerance, t_days.last()) {
-            // The fitted line of the last segment, from the nominal.
-            let seg_start = step_idx.last().copied().unwrap_or(0);
-            let mut r: Vec<f64> = (seg_start..value.len())
-                .map(|k| value[k] - tr.slope_per_day * t_days[k])
-                .collect();
-            let level = median(&mut r) - nominal;
-            let target = tol * tr.slope_per_day.signum();
-            if tr.slope_per_day != 0.0 {
-                let t_hit = (target - level) / tr.slope_per_day;
-                let now = level + tr.slope_per_day * last;
-                if now.abs() > tol {
-                    detail.push_str(&format!("; beyond the tolerance {} {unit}", tol));
-                } else if t_hit > *last {
-                    let day = g.nights[0].day as f64 + t_hit;
-                    let secs = (day.floor() as i64) * 86_400;
-                    detail.push_str(&format!(
-                        "; at this rate the tolerance {} {unit} is reached about {}",
-                        tol,
-                        robocal_stages::session::Timestamp::from_unix(secs).utc_date()
-                    ));
-                }
-            }
-        }
-        alerts.push(Alert {
-            kind: Kind::Trend,
-            parameter: p.name,
-            night: nights[first],
-            magnitude: tr.slope_per_day,
-            unit: per_unit,
-            detail,
-        });
+        alerts.push(trend_alert(
+            &c,
+            &tr,
+            &step_idx,
+            steps.len(),
+            nominal,
+            tolerance,
+        ));
     }
     // The decision rule: out of tolerance when beyond it by more than k standard uncertainties
     // (the night's own sd, or the series' noise if that is larger).
-    let guard: Vec<f64> = sd
-        .iter()
-        .map(|s| cfg.coverage_factor * s.unwrap_or(0.0).max(sigma))
-        .collect();
+    let guard: Vec<f64> =
+        o.sd.iter()
+            .map(|s| cfg.coverage_factor * s.unwrap_or(0.0).max(sigma))
+            .collect();
     let out_of = |k: usize| tolerance.is_some_and(|tol| deviation[k].abs() > tol + guard[k]);
+    let out_of_tolerance: Vec<bool> = (0..o.value.len()).map(out_of).collect();
     if let Some(tol) = tolerance {
-        let mut k = 0;
-        while k < value.len() {
-            if !out_of(k) {
-                k += 1;
-                continue;
-            }
-            let start = k;
-            let mut worst = deviation[k];
-            while k < value.len() && out_of(k) {
-                if deviation[k].abs() > worst.abs() {
-                    worst = deviation[k];
-                }
-                k += 1;
-            }
-            let until = if k == value.len() {
-                "to the last night".to_string()
-            } else {
-                format!("to {}", date(k - 1))
-            };
-            let from = match p.nominal {
-                Nominal::Baseline => "from the baseline",
-                Nominal::Zero => "from zero",
-            };
-            alerts.push(Alert {
-                kind: Kind::Tolerance,
-                parameter: p.name,
-                night: nights[start],
-                magnitude: worst,
-                unit: unit.clone(),
-                detail: format!(
-                    "{} {unit} {from} against a tolerance of {} {unit}, beyond it by more than {} {unit} (k = {} standard uncertainties): {} night(s), {} {until}",
-                    fmt(deviation[start]),
-                    tol,
-                    fmt(guard[start]),
-                    cfg.coverage_factor,
-                    k - start,
-                    date(start)
-                ),
-            });
-        }
+        alerts.extend(tolerance_alerts(
+            &c,
+            tol,
+            &deviation,
+            &guard,
+            &out_of_tolerance,
+        ));
     }
-    let out_of_tolerance = (0..value.len()).map(out_of).collect();
+    let Observed {
+        nights,
+        t_days,
+        value,
+        sd,
+    } = o;
     Some(Series {
         parameter: p,
         out_of_tolerance,
@@ -501,6 +469,140 @@ fn one(
         tolerance,
         alerts,
     })
+}
+
+/// One alert per step in the level.
+fn step_alerts(c: &Context<'_>, steps: &[detect::Step], sigma: f64) -> Vec<Alert> {
+    let unit = &c.unit;
+    steps
+        .iter()
+        .map(|s| Alert {
+            kind: Kind::Step,
+            parameter: c.p.name,
+            night: c.o.nights[s.index],
+            magnitude: s.magnitude,
+            unit: unit.clone(),
+            detail: format!(
+                "level changed by {} {unit} ({:.1} standard errors; noise {} {unit}) from {} on",
+                fmt(s.magnitude),
+                s.z,
+                fmt(sigma),
+                c.date(s.index)
+            ),
+        })
+        .collect()
+}
+
+/// The alert of a significant trend, from the first night that shows it, with when it will
+/// cross the tolerance at this rate.
+fn trend_alert(
+    c: &Context<'_>,
+    tr: &detect::Trend,
+    step_idx: &[usize],
+    n_steps: usize,
+    nominal: f64,
+    tolerance: Option<f64>,
+) -> Alert {
+    let (o, unit) = (c.o, &c.unit);
+    let first = first_significant(&o.t_days, &o.value, step_idx, c.cfg, tr.z.signum());
+    let per_unit = format!("{unit}/day");
+    let mut detail = format!(
+        "{} {per_unit} over {} nights (Theil–Sen; Mann–Kendall z {:.1}{})",
+        fmt(tr.slope_per_day),
+        o.value.len(),
+        tr.z,
+        if step_idx.is_empty() {
+            String::new()
+        } else {
+            format!(", steps taken out: {n_steps}")
+        }
+    );
+    if let (Some(tol), Some(last)) = (tolerance, o.t_days.last()) {
+        // The fitted line of the last segment, from the nominal.
+        let seg_start = step_idx.last().copied().unwrap_or(0);
+        let mut r: Vec<f64> = (seg_start..o.value.len())
+            .map(|k| o.value[k] - tr.slope_per_day * o.t_days[k])
+            .collect();
+        let level = median(&mut r) - nominal;
+        let target = tol * tr.slope_per_day.signum();
+        if tr.slope_per_day != 0.0 {
+            let t_hit = (target - level) / tr.slope_per_day;
+            let now = level + tr.slope_per_day * last;
+            if now.abs() > tol {
+                detail.push_str(&format!("; beyond the tolerance {} {unit}", tol));
+            } else if t_hit > *last {
+                let day = c.g.nights[0].day as f64 + t_hit;
+                let secs = (day.floor() as i64) * 86_400;
+                detail.push_str(&format!(
+                    "; at this rate the tolerance {} {unit} is reached about {}",
+                    tol,
+                    robocal_core::session::Timestamp::from_unix(secs).utc_date()
+                ));
+            }
+        }
+    }
+    Alert {
+        kind: Kind::Trend,
+        parameter: c.p.name,
+        night: o.nights[first],
+        magnitude: tr.slope_per_day,
+        unit: per_unit,
+        detail,
+    }
+}
+
+/// One alert per run of consecutive nights beyond the tolerance (by more than the guard band).
+fn tolerance_alerts(
+    c: &Context<'_>,
+    tol: f64,
+    deviation: &[f64],
+    guard: &[f64],
+    out_of: &[bool],
+) -> Vec<Alert> {
+    let unit = &c.unit;
+    let n = out_of.len();
+    let mut alerts = Vec::new();
+    let mut k = 0;
+    while k < n {
+        if !out_of[k] {
+            k += 1;
+            continue;
+        }
+        let start = k;
+        let mut worst = deviation[k];
+        while k < n && out_of[k] {
+            if deviation[k].abs() > worst.abs() {
+                worst = deviation[k];
+            }
+            k += 1;
+        }
+        let until = if k == n {
+            "to the last night".to_string()
+        } else {
+            format!("to {}", c.date(k - 1))
+        };
+        let from = match c.p.nominal {
+            Nominal::Baseline => "from the baseline",
+            Nominal::Zero => "from zero",
+        };
+        alerts.push(Alert {
+            kind: Kind::Tolerance,
+            parameter: c.p.name,
+            night: c.o.nights[start],
+            magnitude: worst,
+            unit: unit.clone(),
+            detail: format!(
+                "{} {unit} {from} against a tolerance of {} {unit}, beyond it by more than {} {unit} (k = {} standard uncertainties): {} night(s), {} {until}",
+                fmt(deviation[start]),
+                tol,
+                fmt(guard[start]),
+                c.cfg.coverage_factor,
+                k - start,
+                c.date(start)
+            ),
+        });
+    }
+    alerts
 }
 
 /// The first night on which the nights up to it already show the trend (Mann–Kendall over the

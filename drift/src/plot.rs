@@ -195,16 +195,9 @@ fn tick(v: f64, span: f64) -> String {
     format!("{v:.digits$}")
 }
 
-fn panel<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    g: &Group,
-    s: &Series,
-    compact: bool,
-) -> DrawResult<DB::ErrorType> {
-    let p = s.parameter;
-    let unit = p.unit;
-    let t_end = s.t_days.last().copied().unwrap_or(0.0).max(1.0);
-    // The y range: values with their bands, tolerance lines, zero.
+/// The y range of a panel (the values with their bands, the tolerance lines and zero, with a
+/// margin) and the tolerance lines.
+fn y_range(s: &Series) -> (f64, f64, Vec<f64>) {
     let mut lo: f64 = 0.0;
     let mut hi: f64 = 0.0;
     for (k, d) in s.deviation.iter().enumerate() {
@@ -213,7 +206,7 @@ fn panel<DB: DrawingBackend>(
         hi = hi.max(d + band);
     }
     // The derived distances and angles are never negative: one tolerance line, above.
-    let non_negative = p.source == robocal::tables::parameters::Source::Derived;
+    let non_negative = s.parameter.source == robocal::tables::parameters::Source::Derived;
     let limits: Vec<f64> = match s.tolerance {
         Some(t) if non_negative => vec![t],
         Some(t) => vec![t, -t],
@@ -224,7 +217,54 @@ fn panel<DB: DrawingBackend>(
         hi = hi.max(*t);
     }
     let span = (hi - lo).max(1e-12);
-    let (lo, hi) = (lo - 0.08 * span, hi + 0.08 * span);
+    (lo - 0.08 * span, hi + 0.08 * span, limits)
+}
+
+type Chart<'a, DB> = ChartContext<
+    'a,
+    DB,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The fitted trend line, segment by segment (the steps shift its level).
+fn draw_trend<DB: DrawingBackend>(
+    chart: &mut Chart<'_, DB>,
+    s: &Series,
+    slope_per_day: f64,
+) -> DrawResult<DB::ErrorType> {
+    let mut bounds: Vec<usize> = vec![0];
+    bounds.extend(s.steps.iter().map(|st| st.index));
+    bounds.push(s.value.len());
+    for (i, w) in bounds.windows(2).enumerate() {
+        let (a, b) = (w[0], w[1]);
+        if b <= a {
+            continue;
+        }
+        let mut r: Vec<f64> = (a..b)
+            .map(|k| s.deviation[k] - slope_per_day * s.t_days[k])
+            .collect();
+        let level = crate::detect::median(&mut r);
+        let line = [s.t_days[a], s.t_days[b - 1]].map(|t| (t, level + slope_per_day * t));
+        let drawn = chart.draw_series(LineSeries::new(line, TREND.stroke_width(2)))?;
+        if i == 0 {
+            drawn
+                .label("trend")
+                .legend(|(x, y)| PathElement::new([(x, y), (x + 14, y)], TREND.stroke_width(2)));
+        }
+    }
+    Ok(())
+}
+
+fn panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    g: &Group,
+    s: &Series,
+    compact: bool,
+) -> DrawResult<DB::ErrorType> {
+    let p = s.parameter;
+    let unit = p.unit;
+    let t_end = s.t_days.last().copied().unwrap_or(0.0).max(1.0);
+    let (lo, hi, limits) = y_range(s);
     let title = if compact {
         format!("{} / {}: {}", g.station, g.sensor, p.name)
     } else {
@@ -238,7 +278,7 @@ fn panel<DB: DrawingBackend>(
     let day0 = g.nights.first().map_or(0, |n| n.day);
     let date = |t: &f64| {
         let d = i64::from(day0) + t.round() as i64;
-        let text = robocal_stages::session::Timestamp::from_unix(d * 86_400).utc_date();
+        let text = robocal_core::session::Timestamp::from_unix(d * 86_400).utc_date();
         text.get(5..).unwrap_or(&text).to_string()
     };
     let mut chart = ChartBuilder::on(area)
@@ -300,27 +340,7 @@ fn panel<DB: DrawingBackend>(
         .trend
         .filter(|_| s.alerts.iter().any(|a| a.kind == Kind::Trend))
     {
-        // The fitted line, segment by segment (the steps shift its level).
-        let mut bounds: Vec<usize> = vec![0];
-        bounds.extend(s.steps.iter().map(|st| st.index));
-        bounds.push(s.value.len());
-        for (i, w) in bounds.windows(2).enumerate() {
-            let (a, b) = (w[0], w[1]);
-            if b <= a {
-                continue;
-            }
-            let mut r: Vec<f64> = (a..b)
-                .map(|k| s.deviation[k] - tr.slope_per_day * s.t_days[k])
-                .collect();
-            let level = crate::detect::median(&mut r);
-            let line = [s.t_days[a], s.t_days[b - 1]].map(|t| (t, level + tr.slope_per_day * t));
-            let drawn = chart.draw_series(LineSeries::new(line, TREND.stroke_width(2)))?;
-            if i == 0 {
-                drawn.label("trend").legend(|(x, y)| {
-                    PathElement::new([(x, y), (x + 14, y)], TREND.stroke_width(2))
-                });
-            }
-        }
+        draw_trend(&mut chart, s, tr.slope_per_day)?;
     }
     for (i, st) in s.steps.iter().enumerate() {
         let x = s.t_days[st.index] - 0.5;

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 
 use polars::prelude::*;
 use robocal::tables::parameters::{PARAMETERS, Source};
-use robocal_stages::session::Timestamp;
+use robocal_core::session::Timestamp;
 
 use crate::error::{Error, Result};
 

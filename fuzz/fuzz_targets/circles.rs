@@ -2,7 +2,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use robocal_stages::session::{Markers, Polarity, Target};
+use robocal_core::session::{Markers, Polarity, Target};
 
 #[path = "common.rs"]
 mod common;

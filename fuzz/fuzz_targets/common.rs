@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use robocal_stages::decode::Gray;
+use robocal_core::decode::Gray;
 
 /// A directory of this process's own, reused by every input (on tmpfs when there is one).
 pub fn scratch() -> PathBuf {

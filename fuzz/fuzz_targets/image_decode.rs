@@ -13,8 +13,8 @@ fuzz_target!(|data: &[u8]| {
     for ext in ["png", "tiff", "bmp", "jpg"] {
         let path = dir.join(format!("image.{ext}"));
         if std::fs::write(&path, data).is_ok() {
-            let params = robocal_stages::decode::Params::default();
-            let _ = robocal_stages::decode::decode(&path, 64, 48, &params);
+            let params = robocal_core::decode::Params::default();
+            let _ = robocal_core::decode::decode(&path, 64, 48, &params);
         }
     }
 });

@@ -24,6 +24,6 @@ fuzz_target!(|data: &[u8]| {
             let _ = std::fs::write(dir.join(name), p);
         }
     }
-    let _ = robocal_stages::session::Session::read(&dir);
-    let _ = robocal_stages::session::truth::Truth::read(&dir.join("truth.yaml"));
+    let _ = robocal_core::session::Session::read(&dir);
+    let _ = robocal_core::session::truth::Truth::read(&dir.join("truth.yaml"));
 });

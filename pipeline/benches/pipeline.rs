@@ -31,13 +31,14 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use criterion::{BenchmarkId, Criterion, SamplingMode, criterion_group};
+use robocal_core::decode::{self, Gray};
+use robocal_core::session::{Session, Timestamp};
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
-use robocal_stages::calibrate::{self, Calibration, Params};
-use robocal_stages::decode::{self, Gray};
-use robocal_stages::flow::{ImagePaths, Images, Poses, Source};
-use robocal_stages::session::Session;
-use robocal_stages::session::Timestamp;
+use robocal_stages::vocab::{
+    CameraEstimate, HandEye, ImagePaths, LaserPlane, PointCloud, PortType, Poses, RobotPoses,
+    Source, StripeCentres, Views,
+};
 use robocal_stages::{
     circles, cloud, extrinsics, handeye, intrinsics, joint_refine, laser_plane, sphere_fit, stripe,
 };
@@ -74,17 +75,6 @@ fn paper_session() -> &'static PathBuf {
     S.get_or_init(|| simulate("paper", &paper(), &Options::new(1)))
 }
 
-fn images(session: &Session, paths: ImagePaths) -> Images {
-    // One reader: each stage benchmark decodes its own images.
-    Images::new(
-        paths,
-        session.meta.width,
-        session.meta.height,
-        decode::Params::default(),
-        1,
-    )
-}
-
 fn decode_all(session: &Session, paths: &ImagePaths) -> Vec<Gray> {
     paths
         .items
@@ -102,112 +92,77 @@ fn decode_all(session: &Session, paths: &ImagePaths) -> Vec<Gray> {
         .collect()
 }
 
-/// Every input a stage needs, computed once from the reference session.
+/// Every input a stage needs, computed once from the reference session by the nightly graph
+/// (each node's output, by its id in configs/nightly.yaml).
 struct Prepared {
     session: Session,
     source: Source,
     board: Vec<Gray>,
     stripe: Vec<Gray>,
     scan: Vec<Gray>,
-    views: robocal_stages::flow::Views,
-    stripes: robocal_stages::flow::StripeCentres,
-    camera: intrinsics::Estimate,
+    views: Views,
+    stripes: StripeCentres,
+    camera: CameraEstimate,
     own: Poses,
-    plane: laser_plane::Fit,
-    robot: Vec<robocal_stages::geometry::Iso3>,
-    hand_eye: handeye::Output,
-    calibration: Calibration,
-    scan_centres: robocal_stages::flow::StripeCentres,
-    cloud: robocal_stages::flow::PointCloud,
+    plane: LaserPlane,
+    robot: RobotPoses,
+    hand_eye: HandEye,
+    calibration: robocal_stages::vocab::Calibration,
+    scan_centres: StripeCentres,
+    cloud: PointCloud,
 }
 
 fn prepared() -> &'static Prepared {
     static P: OnceLock<Prepared> = OnceLock::new();
     P.get_or_init(|| {
-        let p = Params::default();
         let session = Session::read(paper_session()).expect("reading the session");
+        let (_, plan) = default_plan();
+        let out = robocal::exec::execute(plan, &session);
+        assert!(out.failures.is_empty(), "{:?}", out.failures);
+        fn get<T: PortType + Clone>(
+            out: &robocal::exec::Outcome,
+            plan: &robocal::dag::Plan,
+            id: &str,
+            port: &str,
+        ) -> T {
+            out.output(plan, id, port)
+                .and_then(T::from_value)
+                .unwrap_or_else(|| panic!("configs/nightly.yaml's {id}.{port}"))
+                .clone()
+        }
         let source = Source::of(&session);
-        let board_images = images(&session, source.board_images.clone());
         let stripe_paths = source.stripe_images.clone().expect("stripe images");
         let scan_paths = source.scan_images.clone().expect("scan images");
-        let views = circles::detect_views(&board_images, &session.meta.target, &p.circles)
-            .expect("circles");
-        let stripes = stripe::measure_images(
-            &images(&session, stripe_paths.clone()),
-            Some(&board_images),
-            None,
-            &p.stripe,
-        )
-        .expect("stripes");
-        let camera = intrinsics::estimate(&views.views, &p.intrinsics).expect("intrinsics");
-        let own =
-            Poses(extrinsics::own_poses(&camera, &views.views, &p.extrinsics).expect("extrinsics"));
-        let plane = laser_plane::fit(
-            &camera.camera,
-            &own.0,
-            &stripes.for_views(&views.views),
-            &p.laser_plane,
-        )
-        .expect("plane");
-        let robot_poses = source.robot.clone().expect("a robot");
-        let robot = robot_poses
-            .for_views(&views.views, "handeye")
-            .expect("robot poses");
-        let hand_eye = handeye::solve(
-            &session.meta.target,
-            &camera,
-            &views.views,
-            &robot,
-            &own.0,
-            &p.handeye,
-        )
-        .expect("handeye");
-        let calibration = joint_refine::calibration(
-            &session.meta.session_id,
-            &joint_refine::Separate {
-                views: &views,
-                camera: &camera,
-                poses: &own,
-                stripes: Some(&stripes),
-                plane: Some(&plane),
-                robot: Some(&robot_poses),
-                hand_eye: Some(&hand_eye),
-            },
-            &p.joint_refine,
-        )
-        .expect("joint_refine");
-        let scan_centres = stripe::measure_images(
-            &images(&session, scan_paths.clone()),
-            None,
-            Some(&calibration),
-            &p.stripe,
-        )
-        .expect("scan stripes");
-        let cloud = cloud::points(
-            &scan_centres,
-            &calibration,
-            source.scan_robot.as_ref().expect("scan poses"),
-            &p.cloud,
-        )
-        .expect("cloud");
         Prepared {
             board: decode_all(&session, &source.board_images),
             stripe: decode_all(&session, &stripe_paths),
             scan: decode_all(&session, &scan_paths),
+            views: get(&out, plan, "detect", "views"),
+            stripes: get(&out, plan, "stripes", "centres"),
+            camera: get(&out, plan, "intrinsics", "camera"),
+            own: get(&out, plan, "extrinsics", "poses"),
+            plane: get(&out, plan, "plane", "plane"),
+            robot: source.robot.clone().expect("a robot"),
+            hand_eye: get(&out, plan, "handeye", "hand_eye"),
+            calibration: get(&out, plan, "refine", "calibration"),
+            scan_centres: get(&out, plan, "scan_stripes", "centres"),
+            cloud: get(&out, plan, "cloud", "points"),
             session,
             source,
-            views,
-            stripes,
-            camera,
-            own,
-            plane,
-            robot,
-            hand_eye,
-            calibration,
-            scan_centres,
-            cloud,
         }
     })
+}
+
+/// Each stage's default params.
+#[derive(Default)]
+struct Params {
+    circles: circles::Params,
+    stripe: stripe::Params,
+    intrinsics: intrinsics::Params,
+    laser_plane: laser_plane::Params,
+    handeye: handeye::Params,
+    joint_refine: joint_refine::Params,
+    sphere_fit: sphere_fit::Params,
 }
 
 fn stages(c: &mut Criterion) {
@@ -243,8 +198,8 @@ fn stages(c: &mut Criterion) {
     });
     let along_rows = {
         let k = &p.calibration.refined.camera.intrinsics;
-        let (n, _) = p.calibration.refined.plane.expect("a plane");
-        stripe::scan_direction(&n, k.fu, k.fv)
+        let plane = p.calibration.refined.plane.as_ref().expect("a plane");
+        stripe::scan_direction(&plane.plane.normal, k.fu, k.fv)
     };
     g.bench_function("stripe_scan", |b| {
         b.iter(|| {
@@ -257,10 +212,7 @@ fn stages(c: &mut Criterion) {
         b.iter(|| intrinsics::estimate(&p.views.views, &params.intrinsics).expect("intrinsics"))
     });
     g.bench_function("extrinsics", |b| {
-        b.iter(|| {
-            extrinsics::own_poses(&p.camera, &p.views.views, &params.extrinsics)
-                .expect("extrinsics")
-        })
+        b.iter(|| extrinsics::own_poses(&p.camera, &p.views.views).expect("extrinsics"))
     });
     let stripes_for_views = p.stripes.for_views(&p.views.views);
     g.bench_function("laser_plane", |b| {
@@ -274,31 +226,35 @@ fn stages(c: &mut Criterion) {
             .expect("plane")
         })
     });
+    let robot = p
+        .robot
+        .for_views(&p.views.views, "handeye")
+        .expect("robot poses");
     g.bench_function("handeye", |b| {
         b.iter(|| {
             handeye::solve(
-                target,
-                &p.camera,
+                &p.camera.camera,
+                p.camera.rms_px,
                 &p.views.views,
-                &p.robot,
+                &robot,
                 &p.own.0,
+                handeye::board_centre(target),
                 &params.handeye,
             )
             .expect("handeye")
         })
     });
-    let robot_poses = p.source.robot.as_ref().expect("a robot");
     g.bench_function("joint_refine", |b| {
         b.iter(|| {
             joint_refine::calibration(
                 &p.session.meta.session_id,
-                &joint_refine::Separate {
+                &joint_refine::Inputs {
                     views: &p.views,
                     camera: &p.camera,
                     poses: &p.own,
                     stripes: Some(&p.stripes),
                     plane: Some(&p.plane),
-                    robot: Some(robot_poses),
+                    robot: Some(&p.robot),
                     hand_eye: Some(&p.hand_eye),
                 },
                 &params.joint_refine,
@@ -308,10 +264,7 @@ fn stages(c: &mut Criterion) {
     });
     let scan_robot = p.source.scan_robot.as_ref().expect("scan poses");
     g.bench_function("cloud", |b| {
-        b.iter(|| {
-            cloud::points(&p.scan_centres, &p.calibration, scan_robot, &params.cloud)
-                .expect("cloud")
-        })
+        b.iter(|| cloud::points(&p.scan_centres, &p.calibration, scan_robot).expect("cloud"))
     });
     let certified = p.session.meta.reference.as_ref().map(|r| r.diameter_mm);
     g.bench_function("sphere_fit", |b| {
@@ -328,10 +281,19 @@ fn stages(c: &mut Criterion) {
     g.finish();
 }
 
-/// `robocal calibrate`'s work on one session: read it, run every stage.
-fn calibrate_session(dir: &Path) -> Calibration {
+/// The embedded nightly graph, planned (what `robocal calibrate` runs).
+fn default_plan() -> &'static (robocal::config::Loaded, robocal::dag::Plan) {
+    static N: OnceLock<(robocal::config::Loaded, robocal::dag::Plan)> = OnceLock::new();
+    N.get_or_init(|| {
+        robocal::calibrate::plan(None, &robocal::calibrate::Overrides::default())
+            .expect("the embedded graph plans")
+    })
+}
+
+/// `robocal calibrate`'s work on one session: read it, run the graph.
+fn calibrate_session(dir: &Path) -> robocal::calibrate::Calibrated {
     let session = Session::read(dir).expect("reading the session");
-    calibrate::calibrate(&session, &Params::default()).expect("calibrating")
+    robocal::calibrate::run(&default_plan().1, &session).expect("calibrating")
 }
 
 /// The shipped nightly graph, loaded and planned.

@@ -6,10 +6,10 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use robocal_stages::flow::SOURCE;
+use robocal_core::{Diagnostic, Diagnostics};
 use robocal_stages::registry::{self, KINDS};
 use robocal_stages::stage::{KindInfo, PathStep, Port};
-use robocal_stages::{Diagnostic, Diagnostics};
+use robocal_stages::vocab::SOURCE;
 
 use crate::config::Loaded;
 
@@ -101,77 +101,103 @@ fn valid_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
 }
 
-/// Resolves and checks the graph of a loaded configuration.
-pub fn plan(loaded: &Loaded) -> Result<Plan, Invalid> {
-    let cfg = &loaded.config;
-    let mut errors: Vec<Diagnostic> = Vec::new();
-    let node_path = |i: usize| vec![PathStep::Key("stages".into()), PathStep::Index(i)];
-    let field = |i: usize, f: &str| {
-        let mut p = node_path(i);
-        p.push(PathStep::Key(f.into()));
+/// What [`plan`]'s passes share: the config, the node kinds found, and the problems so far.
+struct Planning<'a> {
+    loaded: &'a Loaded,
+    /// Node id → index in the config.
+    index: BTreeMap<&'a str, usize>,
+    /// Each node's kind, where it is registered.
+    infos: Vec<Option<&'static KindInfo>>,
+    errors: Vec<Diagnostic>,
+}
+
+impl<'a> Planning<'a> {
+    fn field(i: usize, f: &str) -> Vec<PathStep> {
+        vec![
+            PathStep::Key("stages".into()),
+            PathStep::Index(i),
+            PathStep::Key(f.into()),
+        ]
+    }
+
+    fn error(&mut self, path: &[PathStep], message: String) {
+        self.errors.push(self.loaded.at(path, message));
+    }
+
+    /// Pass 1: ids unique and well formed, kinds registered, params that fit their kind.
+    fn kinds(loaded: &'a Loaded) -> Self {
+        let mut p = Planning {
+            loaded,
+            index: BTreeMap::new(),
+            infos: Vec::new(),
+            errors: Vec::new(),
+        };
+        for (i, n) in loaded.config.stages.iter().enumerate() {
+            if !valid_id(&n.id) || n.id == SESSION {
+                p.error(
+                    &Self::field(i, "id"),
+                    format!(
+                        "node id `{}` must be letters, digits, `_` and `-`, and not `{SESSION}`",
+                        n.id
+                    ),
+                );
+            } else if let Some(&first) = p.index.get(n.id.as_str()) {
+                let f = loaded.at(&Self::field(first, "id"), "");
+                p.error(
+                    &Self::field(i, "id"),
+                    format!(
+                        "duplicate node id `{}` (first at line {})",
+                        n.id,
+                        f.line.unwrap_or(0)
+                    ),
+                );
+            } else {
+                p.index.insert(&n.id, i);
+            }
+            let info = registry::find(&n.kind);
+            match info {
+                None => p.error(
+                    &Self::field(i, "kind"),
+                    format!(
+                        "node `{}`: unknown stage kind `{}`; known kinds: {}",
+                        n.id,
+                        n.kind,
+                        kinds_list()
+                    ),
+                ),
+                Some(info) => {
+                    if let Err(e) = (info.check)(&n.params) {
+                        let mut at = Self::field(i, "params");
+                        at.extend(e.path.iter().cloned());
+                        let what = crate::config::yaml::path_text(&at[2..]);
+                        p.error(
+                            &at,
+                            format!("node `{}` ({}): `{what}`: {}", n.id, info.kind, e.message),
+                        );
+                    }
+                }
+            }
+            p.infos.push(info);
+        }
         p
-    };
-    // Ids and kinds.
-    let mut index: BTreeMap<&str, usize> = BTreeMap::new();
-    let mut infos: Vec<Option<&'static KindInfo>> = Vec::new();
-    for (i, n) in cfg.stages.iter().enumerate() {
-        if !valid_id(&n.id) || n.id == SESSION {
-            errors.push(loaded.at(
-                &field(i, "id"),
-                format!(
-                    "node id `{}` must be letters, digits, `_` and `-`, and not `{SESSION}`",
-                    n.id
-                ),
-            ));
-        } else if let Some(&first) = index.get(n.id.as_str()) {
-            let f = loaded.at(&field(first, "id"), "");
-            errors.push(loaded.at(
-                &field(i, "id"),
-                format!(
-                    "duplicate node id `{}` (first at line {})",
-                    n.id,
-                    f.line.unwrap_or(0)
-                ),
-            ));
-        } else {
-            index.insert(&n.id, i);
-        }
-        let info = registry::find(&n.kind);
-        if info.is_none() {
-            errors.push(loaded.at(
-                &field(i, "kind"),
-                format!(
-                    "node `{}`: unknown stage kind `{}`; known kinds: {}",
-                    n.id,
-                    n.kind,
-                    kinds_list()
-                ),
-            ));
-        }
-        if let Some(info) = info
-            && let Err(e) = (info.check)(&n.params)
-        {
-            let mut p = field(i, "params");
-            p.extend(e.path.iter().cloned());
-            let what = crate::config::yaml::path_text(&p[2..]);
-            errors.push(loaded.at(
-                &p,
-                format!("node `{}` ({}): `{what}`: {}", n.id, info.kind, e.message),
-            ));
-        }
-        infos.push(info);
     }
-    // Every output that exists, for messages.
-    let mut outputs: Vec<String> = SOURCE
-        .iter()
-        .map(|p| format!("{SESSION}.{}", p.name))
-        .collect();
-    for (n, info) in cfg.stages.iter().zip(&infos) {
-        if let Some(info) = info {
-            outputs.extend(info.outputs.iter().map(|p| format!("{}.{}", n.id, p.name)));
+
+    /// Every output that exists, `node.port`, for messages.
+    fn outputs(&self) -> Vec<String> {
+        let mut outputs: Vec<String> = SOURCE
+            .iter()
+            .map(|p| format!("{SESSION}.{}", p.name))
+            .collect();
+        for (n, info) in self.loaded.config.stages.iter().zip(&self.infos) {
+            if let Some(info) = info {
+                outputs.extend(info.outputs.iter().map(|p| format!("{}.{}", n.id, p.name)));
+            }
         }
+        outputs
     }
-    let resolve = |reference: &str| -> Option<(Source, &'static Port)> {
+
+    /// The output a `node.port` reference names, with its port.
+    fn resolve(&self, reference: &str) -> Option<(Source, &'static Port)> {
         let (node, port) = reference.split_once('.')?;
         if node == SESSION {
             return SOURCE
@@ -179,135 +205,193 @@ pub fn plan(loaded: &Loaded) -> Result<Plan, Invalid> {
                 .position(|p| p.name == port)
                 .map(|p| (Source::Session(p), &SOURCE[p]));
         }
-        let &i = index.get(node)?;
-        let info = infos[i]?;
+        let &i = self.index.get(node)?;
+        let info = self.infos[i]?;
         info.outputs
             .iter()
             .position(|p| p.name == port)
             .map(|p| (Source::Node { node: i, port: p }, &info.outputs[p]))
-    };
-    // Inputs.
-    let mut nodes: Vec<Option<PlanNode>> = vec![None; cfg.stages.len()];
-    for (i, n) in cfg.stages.iter().enumerate() {
-        let Some(info) = infos[i] else { continue };
-        let mut inputs: Vec<Option<Source>> = vec![None; info.inputs.len()];
-        for (port, reference) in &n.inputs {
-            let mut at = field(i, "inputs");
-            at.push(PathStep::Key(port.clone()));
-            let Some(slot) = info.inputs.iter().position(|p| p.name == *port) else {
-                let key = crate::config::yaml::locate_key(&loaded.root, &at[..at.len() - 1], port);
-                let d = format!(
-                    "node `{}` ({}) has no input `{port}`; its inputs: {}",
-                    n.id,
-                    info.kind,
-                    info.inputs
-                        .iter()
-                        .map(|p| p.name)
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                );
-                errors.push(match key {
-                    Some(k) => Diagnostic::at(&loaded.file, k.line, k.column, d),
-                    None => loaded.at(&at, d),
-                });
+    }
+
+    /// Pass 2: every input wired to an output of its port's type, every required input wired.
+    fn inputs(&mut self) -> Vec<Option<PlanNode>> {
+        let loaded = self.loaded;
+        let outputs = self.outputs();
+        let mut nodes: Vec<Option<PlanNode>> = vec![None; loaded.config.stages.len()];
+        for (i, n) in loaded.config.stages.iter().enumerate() {
+            let Some(info) = self.infos[i] else { continue };
+            let mut inputs: Vec<Option<Source>> = vec![None; info.inputs.len()];
+            for (port, reference) in &n.inputs {
+                let mut at = Self::field(i, "inputs");
+                at.push(PathStep::Key(port.clone()));
+                let Some(slot) = info.inputs.iter().position(|p| p.name == *port) else {
+                    let key =
+                        crate::config::yaml::locate_key(&loaded.root, &at[..at.len() - 1], port);
+                    let d = format!(
+                        "node `{}` ({}) has no input `{port}`; its inputs: {}",
+                        n.id,
+                        info.kind,
+                        info.inputs
+                            .iter()
+                            .map(|p| p.name)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    );
+                    self.errors.push(match key {
+                        Some(k) => Diagnostic::at(&loaded.file, k.line, k.column, d),
+                        None => loaded.at(&at, d),
+                    });
+                    continue;
+                };
+                let want = &info.inputs[slot];
+                match self.resolve(reference) {
+                    None => self.error(
+                        &at,
+                        format!(
+                            "node `{}` input `{port}`: `{reference}` resolves to nothing; outputs that exist: {}",
+                            n.id,
+                            outputs.join(", ")
+                        ),
+                    ),
+                    Some((_, have)) if have.ty != want.ty => self.error(
+                        &at,
+                        format!(
+                            "node `{}` input `{port}` wants {}, but `{reference}` is {}",
+                            n.id, want.ty, have.ty
+                        ),
+                    ),
+                    Some((s, _)) => inputs[slot] = Some(s),
+                }
+            }
+            for p in info.inputs {
+                if !p.optional && !n.inputs.contains_key(p.name) {
+                    self.error(
+                        &Self::field(i, "id"),
+                        format!(
+                            "node `{}` ({}): required input `{}` ({}) is not connected",
+                            n.id, info.kind, p.name, p.ty
+                        ),
+                    );
+                }
+            }
+            nodes[i] = Some(PlanNode {
+                id: n.id.clone(),
+                info,
+                params: n.params.clone(),
+                inputs,
+            });
+        }
+        nodes
+    }
+
+    /// Pass 3: every table known, written from a node output of its port type.
+    fn tables(&mut self) -> Vec<(&'static str, Source)> {
+        let loaded = self.loaded;
+        let mut tables = Vec::new();
+        for (name, reference) in &loaded.config.tables.0 {
+            let at = vec![PathStep::Key("tables".into()), PathStep::Key(name.clone())];
+            let key_at = |message: String| match crate::config::yaml::locate_key(
+                &loaded.root,
+                &at[..1],
+                name,
+            ) {
+                Some(k) => Diagnostic::at(&loaded.file, k.line, k.column, message),
+                None => loaded.at(&at, message),
+            };
+            let Some(table) = crate::tables::find(name) else {
+                let known: Vec<&str> = crate::tables::TABLES
+                    .iter()
+                    .filter(|t| matches!(t.source, crate::tables::Source::Node { .. }))
+                    .map(|t| t.name)
+                    .collect();
+                self.errors.push(key_at(format!(
+                    "unknown table `{name}`; tables written from a node: {}",
+                    known.join(", ")
+                )));
                 continue;
             };
-            let want = &info.inputs[slot];
-            match resolve(reference) {
-                None => errors.push(loaded.at(
+            let crate::tables::Source::Node { ty, .. } = table.source else {
+                self.errors.push(key_at(format!(
+                    "table `{name}` is written by the runner itself, not from a node"
+                )));
+                continue;
+            };
+            match self.resolve(reference) {
+                None => {
+                    let outputs = self.outputs();
+                    self.error(
+                        &at,
+                        format!(
+                            "table `{name}`: `{reference}` resolves to nothing; outputs that exist: {}",
+                            outputs.join(", ")
+                        ),
+                    )
+                }
+                Some((_, have)) if have.ty != ty => self.error(
                     &at,
                     format!(
-                        "node `{}` input `{port}`: `{reference}` resolves to nothing; outputs that exist: {}",
-                        n.id,
-                        outputs.join(", ")
+                        "table `{name}` is written from a {ty}, but `{reference}` is {}",
+                        have.ty
                     ),
-                )),
-                Some((_, have)) if have.ty != want.ty => errors.push(loaded.at(
-                    &at,
-                    format!(
-                        "node `{}` input `{port}` wants {}, but `{reference}` is {}",
-                        n.id, want.ty, have.ty
-                    ),
-                )),
-                Some((s, _)) => inputs[slot] = Some(s),
+                ),
+                Some((s, _)) => tables.push((table.name, s)),
             }
         }
-        for p in info.inputs {
-            if !p.optional && !n.inputs.contains_key(p.name) {
-                errors.push(loaded.at(
-                    &field(i, "id"),
-                    format!(
-                        "node `{}` ({}): required input `{}` ({}) is not connected",
-                        n.id, info.kind, p.name, p.ty
-                    ),
-                ));
-            }
-        }
-        nodes[i] = Some(PlanNode {
-            id: n.id.clone(),
-            info,
-            params: n.params.clone(),
-            inputs,
-        });
+        // In the order the tables are listed, whatever the config's.
+        tables.sort_by_key(|(t, _)| crate::tables::TABLES.iter().position(|d| d.name == *t));
+        tables
     }
-    // Tables.
-    let mut tables = Vec::new();
-    for (table, reference, ty) in cfg.tables.entries() {
-        let at = vec![PathStep::Key("tables".into()), PathStep::Key(table.into())];
-        match resolve(reference) {
-            None => errors.push(loaded.at(
-                &at,
-                format!(
-                    "table `{table}`: `{reference}` resolves to nothing; outputs that exist: {}",
-                    outputs.join(", ")
-                ),
-            )),
-            Some((_, have)) if have.ty != ty => errors.push(loaded.at(
-                &at,
-                format!(
-                    "table `{table}` is written from a {ty}, but `{reference}` is {}",
-                    have.ty
-                ),
-            )),
-            Some((s, _)) => tables.push((table, s)),
-        }
-    }
+}
+
+/// Resolves and checks the graph of a loaded configuration.
+pub fn plan(loaded: &Loaded) -> Result<Plan, Invalid> {
+    let mut p = Planning::kinds(loaded);
+    let nodes = p.inputs();
+    let tables = p.tables();
     // Cycles, among the nodes that resolved: depth-first, the first one as its chain.
     let order = match topological(&nodes) {
         Ok(o) => o,
         Err(chain) => {
-            let names: Vec<&str> = chain.iter().map(|&k| cfg.stages[k].id.as_str()).collect();
+            let names: Vec<&str> = chain
+                .iter()
+                .map(|&k| loaded.config.stages[k].id.as_str())
+                .collect();
             let first = chain.first().copied().unwrap_or(0);
-            errors.push(loaded.at(
-                &field(first, "id"),
+            p.error(
+                &Planning::field(first, "id"),
                 format!("cycle: {}", names.join(" -> ")),
-            ));
+            );
             Vec::new()
         }
     };
-    if !errors.is_empty() {
+    if !p.errors.is_empty() {
         return Err(Invalid {
-            errors: Diagnostics(errors),
+            errors: Diagnostics(p.errors),
             warnings: Vec::new(),
         });
     }
     // No errors: every node resolved.
-    let nodes: Vec<PlanNode> = nodes.into_iter().flatten().collect();
     let mut plan = Plan {
-        nodes,
+        nodes: nodes.into_iter().flatten().collect(),
         order,
         tables,
         warnings: Vec::new(),
     };
-    // Warnings: outputs nobody reads.
+    plan.warnings = unread_outputs(&plan, loaded);
+    Ok(plan)
+}
+
+/// Warnings: outputs no node and no table reads.
+fn unread_outputs(plan: &Plan, loaded: &Loaded) -> Vec<Diagnostic> {
+    let mut warnings = Vec::new();
     for (i, n) in plan.nodes.iter().enumerate() {
         for (p, port) in n.info.outputs.iter().enumerate() {
             let s = Source::Node { node: i, port: p };
             let read = plan.nodes.iter().any(|m| m.inputs.contains(&Some(s)))
                 || plan.tables.iter().any(|(_, t)| *t == s);
             if !read {
-                plan.warnings.push(loaded.at(
-                    &field(i, "id"),
+                warnings.push(loaded.at(
+                    &Planning::field(i, "id"),
                     format!(
                         "output `{}.{}` ({}) is read by no node and no table",
                         n.id, port.name, port.ty
@@ -316,7 +400,7 @@ pub fn plan(loaded: &Loaded) -> Result<Plan, Invalid> {
             }
         }
     }
-    Ok(plan)
+    warnings
 }
 
 /// An order running every node after the nodes it reads, or a cycle as the chain of node

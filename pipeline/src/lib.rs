@@ -4,6 +4,8 @@
 //!
 //! - `config`: the YAML configuration (`robocal-pipeline/1`), loaded with every problem at once;
 //! - `dag`: the stage graph resolved against the stage registry, checked, explained;
+//! - `exec`: the executor, one session through a planned graph; `calibrate`: one session
+//!   through the nightly graph, for `robocal calibrate` and `robocal evaluate`;
 //! - `run`: the runner — archive discovery, sharding, incremental state, the lock, sessions in
 //!   parallel through the graph;
 //! - `tables`: the Parquet tables, hive-partitioned, written atomically;
@@ -12,11 +14,13 @@
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod calibrate;
 pub mod cli;
 pub mod config;
 pub mod dag;
 pub mod error;
 pub mod evaluate;
+pub mod exec;
 pub mod memory;
 pub mod report;
 pub mod run;

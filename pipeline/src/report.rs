@@ -22,8 +22,8 @@
 //! Keys whose inputs the session lacks are absent. `format` names the layout
 //! (`robocal-calibration/1`).
 
-use robocal_stages::calibrate::Calibration;
-use robocal_stages::geometry::{Iso3, rotvec};
+use robocal_core::geometry::{Iso3, rotvec};
+use robocal_stages::vocab::{Calibration, Scan};
 use serde_json::{Map, Value, json};
 
 fn pose_json(p: &Iso3) -> (Value, Value) {
@@ -47,8 +47,9 @@ fn transform(p: &Iso3, sd: Option<[f64; 6]>) -> Value {
 /// The version of this document's layout; a change of keys or units changes it.
 pub const FORMAT: &str = "robocal-calibration/1";
 
-/// The JSON document of a calibration.
-pub fn json(cal: &Calibration) -> Value {
+/// The JSON document of a calibration and its scan (absent when the session has none; the
+/// error when it could not be measured).
+pub fn json(cal: &Calibration, scan: Option<Result<&Scan, &str>>) -> Value {
     let r = &cal.refined;
     let k = r.camera.intrinsics;
     let d = r.camera.distortion;
@@ -65,11 +66,9 @@ pub fn json(cal: &Calibration) -> Value {
             "k1_sd": sd[4], "k2_sd": sd[5], "p1_sd": sd[6], "p2_sd": sd[7],
         }),
     );
-    if let Some(x) = &r.hand_eye {
-        doc.insert("hand_eye".into(), transform(x, r.hand_eye_sd));
-    }
-    if let Some(z) = &r.robot_world {
-        doc.insert("robot_world".into(), transform(z, r.robot_world_sd));
+    if let Some(e) = &r.hand_eye {
+        doc.insert("hand_eye".into(), transform(&e.x, Some(e.x_sd)));
+        doc.insert("robot_world".into(), transform(&e.z, Some(e.z_sd)));
     }
     if let Some(k) = &r.kinematics {
         doc.insert(
@@ -108,24 +107,23 @@ pub fn json(cal: &Calibration) -> Value {
             }),
         );
     }
-    if let Some((n, dd)) = &r.plane {
+    if let Some(p) = &r.plane {
+        let n = p.plane.normal;
         let mut m = Map::new();
         m.insert("normal".into(), json!([n.x, n.y, n.z]));
-        m.insert("d_mm".into(), json!(dd));
+        m.insert("d_mm".into(), json!(p.plane.d_mm));
         if let Some(f) = &cal.plane_alone {
             m.insert("fit_rms_mm".into(), json!(f.fit_rms_mm));
             m.insert("points".into(), json!(f.points));
         }
-        if let Some(s) = r.plane_sd {
-            m.insert("normal_sd_rad".into(), json!([s[0], s[1]]));
-            m.insert("d_mm_sd".into(), json!(s[2]));
-        }
+        m.insert("normal_sd_rad".into(), json!([p.sd[0], p.sd[1]]));
+        m.insert("d_mm_sd".into(), json!(p.sd[2]));
         doc.insert("laser_plane".into(), Value::Object(m));
     }
-    if let Some(Err(e)) = &cal.scan {
+    if let Some(Err(e)) = &scan {
         doc.insert("sphere_error".into(), json!(e));
     }
-    if let Some(Ok(scan)) = &cal.scan {
+    if let Some(Ok(scan)) = &scan {
         let s = &scan.sphere;
         let c = s.center_mm;
         let mut m = Map::new();

@@ -1,128 +1,41 @@
-//! The crate's one error type.
-//!
-//! Input that violates the session format is reported as [`Diagnostics`]: every problem found
-//! in the files of a session at once, each naming its file and, for YAML and CSV, the line and
-//! column (1-based), so that a user fixes a session in one pass.
+//! The stages' one error type: the core's errors (bad input files, undistortion, inverse
+//! kinematics), and what a stage, the wiring of its node or a user's command can add.
 
-use std::fmt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-/// One problem in one input file.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Diagnostic {
-    /// The file to blame.
-    pub file: PathBuf,
-    /// 1-based line, where the file is text.
-    pub line: Option<u32>,
-    /// 1-based column (in characters), where the file is text.
-    pub column: Option<u32>,
-    /// What is wrong, in words a user acts on.
-    pub message: String,
-}
-
-impl Diagnostic {
-    /// A problem at a line and column of a text file.
-    pub fn at(file: &Path, line: u32, column: u32, message: impl Into<String>) -> Self {
-        Self {
-            file: file.to_path_buf(),
-            line: Some(line),
-            column: Some(column),
-            message: message.into(),
-        }
-    }
-
-    /// A problem with a file as a whole (it is missing, unreadable, …).
-    pub fn file(file: &Path, message: impl Into<String>) -> Self {
-        Self {
-            file: file.to_path_buf(),
-            line: None,
-            column: None,
-            message: message.into(),
-        }
-    }
-}
-
-impl fmt::Display for Diagnostic {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}", self.file.display())?;
-        if let Some(line) = self.line {
-            write!(f, ":{line}")?;
-            if let Some(column) = self.column {
-                write!(f, ":{column}")?;
-            }
-        }
-        write!(f, ": {}", self.message)
-    }
-}
-
-/// Every problem found in a set of input files, in file order.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct Diagnostics(pub Vec<Diagnostic>);
-
-impl Diagnostics {
-    /// The messages, one `file:line:column: message` string each.
-    pub fn lines(&self) -> Vec<String> {
-        self.0.iter().map(ToString::to_string).collect()
-    }
-}
-
-impl fmt::Display for Diagnostics {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        for (i, d) in self.0.iter().enumerate() {
-            if i > 0 {
-                writeln!(f)?;
-            }
-            write!(f, "{d}")?;
-        }
-        Ok(())
-    }
-}
-
-/// Errors of the geometry core and the session reader.
+/// Errors of the calibration stages.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// The input files violate `robocal-session/1` (or the truth / robot file formats).
-    #[error("{0}")]
-    Invalid(Diagnostics),
-    /// A file could not be read or written.
-    #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    /// The distortion model cannot be inverted at this point (it folds over, or Newton diverged).
-    #[error(
-        "cannot undistort the normalised point ({x_d:.6}, {y_d:.6}): the distortion model folds over there or Newton's method did not converge"
-    )]
-    Undistort { x_d: f64, y_d: f64 },
-    /// Numerical inverse kinematics found no joint solution for the requested flange pose.
-    #[error(
-        "inverse kinematics did not reach the target flange pose: residual {position_mm:.3e} mm, {rotation_rad:.3e} rad"
-    )]
-    InverseKinematics { position_mm: f64, rotation_rad: f64 },
-    /// An image could not be decoded or does not match the session.
-    #[error("{}: {message}", path.display())]
-    Decode { path: PathBuf, message: String },
+    /// An input file, the camera model or a core solver refused (robocal-core's error, as it is).
+    #[error(transparent)]
+    Core(#[from] robocal_core::Error),
     /// A stage's input cannot determine what it estimates.
     #[error("{stage}: {reason}")]
     Degenerate { stage: &'static str, reason: String },
+    /// A node's params do not fit its kind (the pipeline checks them when it plans a graph;
+    /// this guards a config edited between the two).
+    #[error("{kind}: params: {message}")]
+    Params { kind: &'static str, message: String },
+    /// A node's input is absent or of another type than its kind declares: a bug of the
+    /// runner (it runs a node only with its required inputs, of the types the plan checked).
+    #[error(
+        "{kind}: input `{port}` is missing or of the wrong type (a bug in robocal, please report it)"
+    )]
+    Wiring {
+        kind: &'static str,
+        port: &'static str,
+    },
+    /// A user's command (stage `external`) could not be run, failed or broke the protocol.
+    #[error("external: `{command}`: {reason}")]
+    External { command: String, reason: String },
 }
 
 impl Error {
     /// The file to blame, where one is.
     pub fn file(&self) -> Option<&Path> {
         match self {
-            Self::Invalid(d) => d.0.first().map(|d| d.file.as_path()),
-            Self::Io { path, .. } | Self::Decode { path, .. } => Some(path),
+            Self::Core(e) => e.file(),
             _ => None,
-        }
-    }
-
-    /// An I/O error with the path it concerns.
-    pub fn io(path: &Path, source: std::io::Error) -> Self {
-        Self::Io {
-            path: path.to_path_buf(),
-            source,
         }
     }
 }

@@ -24,7 +24,8 @@ use arrow::ipc::reader::StreamReader;
 use arrow::ipc::writer::StreamWriter;
 use nalgebra::Point3;
 
-use crate::flow::{Ctx, Inputs, PointCloud, Value};
+use crate::stage::{Ctx, ParamsError, Stage};
+use crate::vocab::PointCloud;
 use crate::{Error, Result};
 
 /// The protocol's name, in the input stream's metadata.
@@ -53,57 +54,61 @@ impl Default for Params {
     }
 }
 
-fn check(value: &serde_json::Value) -> std::result::Result<(), crate::stage::ParamsError> {
-    let p: Params = crate::stage::params(value)?;
-    let fail = |key: &str, message: &str| crate::stage::ParamsError {
-        path: vec![crate::stage::PathStep::Key(key.into())],
-        message: message.into(),
-    };
-    if p.command.is_empty() || p.command[0].is_empty() {
-        return Err(fail(
-            "command",
-            "`command` must name the program to run (a list: program, then its arguments)",
-        ));
+crate::inputs! {
+    /// Input of `external`: the point cloud to hand to the command.
+    pub struct Inputs<'a> {
+        pub points: &'a PointCloud,
     }
-    if !(p.timeout_s > 0.0 && p.timeout_s.is_finite()) {
-        return Err(fail(
-            "timeout_s",
-            "`timeout_s` must be a positive number of seconds",
-        ));
-    }
-    Ok(())
 }
 
-pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
-    kind: "external",
-    summary: "a user's command on the point cloud, exchanging Arrow IPC streams on stdin/stdout (robocal-external/1)",
-    inputs: &[crate::stage::port("points", "PointCloud")],
-    outputs: &[crate::stage::port("points", "PointCloud")],
-    check,
-    schema: crate::stage::schema::<Params>,
-    run: node,
-};
+crate::outputs! {
+    /// Output of `external`: the points the command kept, as it wrote them.
+    pub struct Outputs {
+        pub points: PointCloud,
+    }
+}
 
-fn node(ctx: &Ctx<'_>, params: &serde_json::Value, inputs: &Inputs<'_>) -> Result<Vec<Value>> {
-    check(params)?;
-    let p: Params = crate::stage::params(params)?;
-    let cloud = inputs.get("points", Value::as_point_cloud)?;
-    Ok(vec![Value::PointCloud(Arc::new(run(
-        &p,
-        cloud,
-        &ctx.session.meta.session_id,
-        &ctx.session.dir,
-    )?))])
+/// Stage `external`.
+pub struct External;
+
+impl Stage for External {
+    const KIND: &'static str = "external";
+    const SUMMARY: &'static str = "a user's command on the point cloud, exchanging Arrow IPC streams on stdin/stdout (robocal-external/1)";
+    type Params = Params;
+    type Inputs<'a> = Inputs<'a>;
+    type Outputs = Outputs;
+
+    fn check(p: &Params) -> std::result::Result<(), ParamsError> {
+        if p.command.first().is_none_or(String::is_empty) {
+            return Err(ParamsError::at(
+                "command",
+                "`command` must name the program to run (a list: program, then its arguments)",
+            ));
+        }
+        if !(p.timeout_s > 0.0 && p.timeout_s.is_finite()) {
+            return Err(ParamsError::at(
+                "timeout_s",
+                "`timeout_s` must be a positive number of seconds",
+            ));
+        }
+        Ok(())
+    }
+
+    fn run(ctx: &Ctx<'_>, p: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        Ok(Outputs {
+            points: run(p, i.points, &ctx.session.meta.session_id, &ctx.session.dir)?,
+        })
+    }
 }
 
 fn fail(p: &Params, reason: impl Into<String>) -> Error {
-    Error::Degenerate {
-        stage: "external",
-        reason: format!("`{}`: {}", p.command.join(" "), reason.into()),
+    Error::External {
+        command: p.command.join(" "),
+        reason: reason.into(),
     }
 }
 
-fn input_batch(cloud: &PointCloud, session_id: &str) -> Result<RecordBatch> {
+fn input_batch(p: &Params, cloud: &PointCloud, session_id: &str) -> Result<RecordBatch> {
     let mut cols: [Vec<f64>; 5] = Default::default();
     let (mut frame, mut point) = (Vec::new(), Vec::new());
     for f in &cloud.points {
@@ -139,10 +144,8 @@ fn input_batch(cloud: &PointCloud, session_id: &str) -> Result<RecordBatch> {
         cols.into_iter()
             .map(|c| Arc::new(Float64Array::from(c)) as Arc<dyn Array>),
     );
-    RecordBatch::try_new(schema, arrays).map_err(|e| Error::Degenerate {
-        stage: "external",
-        reason: format!("cannot build the input stream: {e}"),
-    })
+    RecordBatch::try_new(schema, arrays)
+        .map_err(|e| fail(p, format!("cannot build the input stream: {e}")))
 }
 
 /// Runs the command on a cloud.
@@ -152,7 +155,7 @@ pub fn run(
     session_id: &str,
     session_dir: &std::path::Path,
 ) -> Result<PointCloud> {
-    let batch = input_batch(cloud, session_id)?;
+    let batch = input_batch(p, cloud, session_id)?;
     let mut stdin_bytes = Vec::new();
     {
         let mut w = StreamWriter::try_new(&mut stdin_bytes, &batch.schema())

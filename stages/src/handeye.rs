@@ -7,18 +7,23 @@
 //! `R_Ti·t_X − t_Z = −R_Ti·R_X·t_Ai − t_Ti` by least squares.
 //!
 //! Then X and Z are refined by minimising the reprojection of the board points through
-//! `A_i = X⁻¹·T_i⁻¹·Z` with the camera fixed ([`crate::joint_refine`] with the camera held).
+//! `A_i = X⁻¹·T_i⁻¹·Z` with the camera fixed (the joint problem,
+//! [`robocal_core::solve::joint`], with the camera held).
 //!
 //! Degenerate motion is refused with the reason: fewer than 3 poses, too little rotation
 //! between them, or all relative rotation axes parallel (the translation of X along that axis
 //! is then undetermined).
 
-use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
+use robocal_core::camera::Camera;
+use robocal_core::geometry::{Iso3, nearest_rotation};
+use robocal_core::observation::ViewObs;
+use robocal_core::session::{MIN_POSES, Target};
+use robocal_core::solve::homography::null_vector;
+use robocal_core::solve::joint::{self, Observations, Start};
 
-use crate::extrinsics::nearest_rotation;
-use crate::geometry::Iso3;
-use crate::session::MIN_POSES;
-use crate::solve::homography::null_vector;
+use crate::stage::{Ctx, Stage};
+use crate::vocab::{CameraEstimate, HandEye as Output, Poses, RobotPoses, Views};
 use crate::{Error, Result};
 
 /// Parameters of `handeye`.
@@ -49,7 +54,7 @@ impl Default for Params {
 
 fn degenerate(reason: impl Into<String>) -> Error {
     Error::Degenerate {
-        stage: "handeye",
+        stage: HandEye::KIND,
         reason: reason.into(),
     }
 }
@@ -169,8 +174,8 @@ pub fn refine_pose_space(
     start: (Iso3, Iso3),
     centre_w: nalgebra::Point3<f64>,
 ) -> Result<(Iso3, Iso3, nalgebra::DMatrix<f64>)> {
-    use crate::solve::lm::{self, Residuals};
-    use crate::solve::params::PoseParam;
+    use robocal_core::solve::lm::{self, Residuals};
+    use robocal_core::solve::params::PoseParam;
     struct P<'a> {
         robot: &'a [Iso3],
         cam: &'a [Iso3],
@@ -242,166 +247,127 @@ pub fn refine_pose_space(
     Ok((p.xp.pose(&x[..6]), p.zp.pose(&x[6..]), cov))
 }
 
+crate::inputs! {
+    /// Input of `handeye`: the camera (held fixed), the views with their own poses, and the
+    /// robot's poses.
+    pub struct Inputs<'a> {
+        pub camera: &'a CameraEstimate,
+        pub views: &'a Views,
+        pub robot: &'a RobotPoses,
+        pub poses: &'a Poses,
+    }
+}
+
+crate::outputs! {
+    /// Output of `handeye`.
+    pub struct Outputs {
+        pub hand_eye: Output,
+    }
+}
+
 /// Stage `handeye`.
 pub struct HandEye;
 
-/// Input of `handeye`.
-pub struct Input<'a> {
-    /// The camera from `intrinsics` (held fixed here).
-    pub camera: &'a crate::camera::Camera,
-    /// RMS reprojection of the camera alone, pixels (the images' own consistency).
-    pub camera_rms_px: f64,
-    /// Circle observations per view (raw centroids, with radii).
-    pub views: &'a [crate::extrinsics::ViewObs],
-    /// T_B←H per view.
-    pub robot: &'a [Iso3],
-    /// Each view's own A_i = T_C←W.
-    pub poses: &'a [Iso3],
-    /// The board's centre (world frame, mm), the reference point of the pose-space fit.
-    pub board_centre_mm: nalgebra::Point3<f64>,
-}
-
-/// Output of `handeye`.
-#[derive(Debug, Clone)]
-pub struct Output {
-    /// The linear (Kronecker) solution, (X, Z).
-    pub linear: (Iso3, Iso3),
-    /// X, Z refined on the images with the camera held; their uncertainty.
-    pub refined: crate::joint_refine::Refined,
-    /// The robot's poses disagree with the images far beyond the image noise: `refined`
-    /// then holds the pose-space X and Z.
-    pub robot_inaccurate: bool,
-    /// Reprojection RMS through the robot with the image-refined X, Z, pixels.
-    pub chain_rms_px: f64,
-    /// The `max_rms_ratio` it was judged by.
-    pub max_rms_ratio: f64,
-}
-
-impl crate::stage::Stage for HandEye {
+impl Stage for HandEye {
     const KIND: &'static str = "handeye";
+    const SUMMARY: &'static str =
+        "AX = ZB by Kronecker product and least squares, then refined on the images";
     type Params = Params;
-    type Input<'a> = Input<'a>;
-    type Output = Output;
-    fn run(params: &Params, i: Input<'_>) -> Result<Output> {
-        use crate::joint_refine::{self, Observations, Start};
-        let linear = linear(i.robot, i.poses, params)?;
-        let no_stripes = vec![Vec::new(); i.views.len()];
-        let obs = Observations {
-            views: i.views,
-            stripes: &no_stripes,
-            robot: Some(i.robot),
-            joints: None,
-        };
-        let start = Start {
-            camera: *i.camera,
-            hand_eye: Some(linear.0),
-            robot_world: Some(linear.1),
-            poses: i.poses.to_vec(),
-            plane: None,
-        };
-        let jp = joint_refine::Params::default();
-        let refined = joint_refine::refine(obs, &start, &jp, true, "handeye")?;
-        let chain_rms_px = refined.rms_px;
-        if chain_rms_px / i.camera_rms_px.max(1e-12) <= params.max_rms_ratio {
-            return Ok(Output {
-                linear,
-                refined,
-                robot_inaccurate: false,
-                chain_rms_px,
-                max_rms_ratio: params.max_rms_ratio,
-            });
-        }
-        let (x, z, cov) = refine_pose_space(i.robot, i.poses, linear, i.board_centre_mm)?;
-        let start = Start {
-            hand_eye: Some(x),
-            robot_world: Some(z),
-            ..start
-        };
-        let mut r = joint_refine::refine(
-            obs,
-            &start,
-            &joint_refine::Params { rounds: 1, ..jp },
-            true,
-            "handeye",
-        )?;
-        let sd = |o: usize| std::array::from_fn(|k| cov[(o + k, o + k)].max(0.0).sqrt());
-        r.hand_eye = Some(x);
-        r.robot_world = Some(z);
-        r.hand_eye_sd = Some(sd(0));
-        r.robot_world_sd = Some(sd(6));
-        r.hand_eye_cov = Some(cov);
-        // The joint covariance does not describe the pose-space X: nothing to propagate.
-        r.x_index = None;
-        r.poses = i.poses.to_vec();
-        Ok(Output {
-            linear,
-            refined: r,
-            robot_inaccurate: true,
-            chain_rms_px,
-            max_rms_ratio: params.max_rms_ratio,
+    type Inputs<'a> = Inputs<'a>;
+    type Outputs = Outputs;
+
+    fn run(ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        let views = &i.views.views;
+        Ok(Outputs {
+            hand_eye: solve(
+                &i.camera.camera,
+                i.camera.rms_px,
+                views,
+                &i.robot.for_views(views, Self::KIND)?,
+                &i.poses.0,
+                board_centre(&ctx.session.meta.target),
+                params,
+            )?,
         })
     }
 }
 
-pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
-    kind: "handeye",
-    summary: "AX = ZB by Kronecker product and least squares, then refined on the images",
-    inputs: &[
-        crate::stage::port("camera", "Camera"),
-        crate::stage::port("views", "Views"),
-        crate::stage::port("robot", "RobotPoses"),
-        crate::stage::port("poses", "Poses"),
-    ],
-    outputs: &[crate::stage::port("hand_eye", "HandEye")],
-    check: crate::stage::check::<Params>,
-    schema: crate::stage::schema::<Params>,
-    run: node,
-};
-
-fn node(
-    ctx: &crate::flow::Ctx<'_>,
-    params: &serde_json::Value,
-    inputs: &crate::flow::Inputs<'_>,
-) -> Result<Vec<crate::flow::Value>> {
-    use crate::flow::Value;
-    let params: Params = crate::stage::params(params)?;
-    let camera = inputs.get("camera", Value::as_camera)?;
-    let views = inputs.get("views", Value::as_views)?;
-    let robot = inputs.get("robot", Value::as_robot_poses)?;
-    let poses = inputs.get("poses", Value::as_poses)?;
-    Ok(vec![Value::HandEye(std::sync::Arc::new(solve(
-        &ctx.session.meta.target,
-        camera,
-        &views.views,
-        &robot.for_views(&views.views, "handeye")?,
-        &poses.0,
-        &params,
-    )?))])
-}
-
-/// The stage on a session's views: `robot` and `poses` per view.
-pub fn solve(
-    target: &crate::session::Target,
-    camera: &crate::intrinsics::Estimate,
-    views: &[crate::extrinsics::ViewObs],
-    robot: &[Iso3],
-    poses: &[Iso3],
-    params: &Params,
-) -> Result<Output> {
-    let board_centre_mm = nalgebra::Point3::new(
+/// The board's centre (world frame, mm): the reference point of the pose-space fit.
+pub fn board_centre(target: &Target) -> Point3<f64> {
+    Point3::new(
         f64::from(target.cols - 1) * target.pitch_mm / 2.0,
         f64::from(target.rows - 1) * target.pitch_mm / 2.0,
         0.0,
-    );
-    <HandEye as crate::stage::Stage>::run(
-        params,
-        Input {
-            camera: &camera.camera,
-            camera_rms_px: camera.rms_px,
-            views,
-            robot,
-            poses,
-            board_centre_mm,
-        },
     )
+}
+
+/// X and Z from the views, `robot` (T_B←H) and `poses` (each view's own A_i) per view, seen by
+/// `camera` (held fixed) whose own reprojection RMS is `camera_rms_px`.
+pub fn solve(
+    camera: &Camera,
+    camera_rms_px: f64,
+    views: &[ViewObs],
+    robot: &[Iso3],
+    poses: &[Iso3],
+    board_centre_mm: Point3<f64>,
+    params: &Params,
+) -> Result<Output> {
+    let linear = linear(robot, poses, params)?;
+    let no_stripes = vec![Vec::new(); views.len()];
+    let obs = Observations {
+        views,
+        stripes: &no_stripes,
+        robot: Some(robot),
+        joints: None,
+    };
+    let start = Start {
+        camera: *camera,
+        hand_eye: Some(linear.0),
+        robot_world: Some(linear.1),
+        poses: poses.to_vec(),
+        plane: None,
+    };
+    let jp = joint::Params::default();
+    let refined = joint::refine(obs, &start, &jp, true, HandEye::KIND)?;
+    let chain_rms_px = refined.rms_px;
+    if chain_rms_px / camera_rms_px.max(1e-12) <= params.max_rms_ratio {
+        return Ok(Output {
+            linear,
+            refined,
+            robot_inaccurate: false,
+            chain_rms_px,
+            max_rms_ratio: params.max_rms_ratio,
+        });
+    }
+    let (x, z, cov) = refine_pose_space(robot, poses, linear, board_centre_mm)?;
+    let start = Start {
+        hand_eye: Some(x),
+        robot_world: Some(z),
+        ..start
+    };
+    let mut r = joint::refine(
+        obs,
+        &start,
+        &joint::Params { rounds: 1, ..jp },
+        true,
+        HandEye::KIND,
+    )?;
+    let sd = |o: usize| std::array::from_fn(|k| cov[(o + k, o + k)].max(0.0).sqrt());
+    // The joint covariance does not describe the pose-space X: nothing to propagate.
+    r.hand_eye = Some(joint::HandEyeEstimate {
+        x,
+        z,
+        x_sd: sd(0),
+        z_sd: sd(6),
+        cov,
+        index: None,
+    });
+    r.poses = poses.to_vec();
+    Ok(Output {
+        linear,
+        refined: r,
+        robot_inaccurate: true,
+        chain_rms_px,
+        max_rms_ratio: params.max_rms_ratio,
+    })
 }

@@ -4,22 +4,26 @@
 //! more linear constraint (our model has no skew), then Levenberg–Marquardt over the camera
 //! (fu, fv, u0, v0 and the coefficients of the chosen distortion model) and every view's pose,
 //! on the reprojection error of the circle centres. Circle observations are region centroids;
-//! their perspective bias ([`crate::centroid_bias`]) is predicted from the current estimate and
+//! their perspective bias ([`robocal_core::centroid_bias`]) is predicted from the current estimate and
 //! removed, and the problem solved again, until the correction settles.
 //!
 //! Covariance: `σ̂²·(JᵀJ)⁻¹` with σ̂² the a-posteriori variance of the residuals.
 
 use nalgebra::{DMatrix, Matrix3, Point3, Vector2, Vector3};
 
-use crate::camera::{Camera, Distortion, Intrinsics};
-use crate::centroid_bias;
-use crate::extrinsics::{ViewObs, pose_from_homography};
-use crate::geometry::{Iso3, so3_left_jacobian};
-use crate::solve::homography::{homography, null_vector};
-use crate::solve::lm::{self, Residuals};
-use crate::solve::params::{
+use robocal_core::camera::{Camera, Distortion, Intrinsics};
+use robocal_core::centroid_bias;
+use robocal_core::geometry::{Iso3, so3_left_jacobian};
+use robocal_core::observation::ViewObs;
+use robocal_core::solve::homography::{homography, null_vector};
+use robocal_core::solve::lm::{self, Residuals};
+use robocal_core::solve::params::{
     CAMERA_LEN, DistortionModel, POSE_LEN, PoseParam, camera_fixed, camera_from, camera_params,
 };
+use robocal_core::solve::pose::{pose_from_homography, reprojection_rms};
+
+use crate::stage::{Ctx, Stage};
+use crate::vocab::{CameraEstimate, Views};
 use crate::{Error, Result};
 
 /// Parameters of `intrinsics`.
@@ -42,25 +46,9 @@ impl Default for Params {
     }
 }
 
-/// The estimated camera.
-#[derive(Debug, Clone)]
-pub struct Estimate {
-    pub camera: Camera,
-    /// Standard deviations of `[fu, fv, u0, v0, k1, k2, p1, p2]`; 0 for fixed coefficients.
-    pub camera_sd: [f64; CAMERA_LEN],
-    /// `A_i = T_C←W` of every view, in input order.
-    pub poses: Vec<Iso3>,
-    /// Reprojection RMS of every view, pixels.
-    pub view_rms_px: Vec<f64>,
-    /// Reprojection RMS over all views, pixels.
-    pub rms_px: f64,
-    /// Corrected observations (centroid bias removed), per view.
-    pub corrected: Vec<Vec<Vector2<f64>>>,
-}
-
 fn degenerate(reason: impl Into<String>) -> Error {
     Error::Degenerate {
-        stage: "intrinsics",
+        stage: IntrinsicsStage::KIND,
         reason: reason.into(),
     }
 }
@@ -193,7 +181,7 @@ impl Residuals for Bundle<'_> {
         out[0] = q.x - m.x;
         out[1] = q.y - m.y;
     }
-    /// In closed form ([`crate::camera::project_with_jacobian`]): the point is
+    /// In closed form ([`robocal_core::camera::project_with_jacobian`]): the point is
     /// `p = exp(δr)·R0·w + t`, so `∂p/∂t = I` and `∂p/∂δr = −[p − t]×·J_l(δr)`.
     fn eval_jacobian(&self, b: usize, x: &[f64], r: &mut [f64], jac: &mut [f64]) -> bool {
         let (v, k) = self.index[b];
@@ -203,7 +191,7 @@ impl Residuals for Bundle<'_> {
         let p = (pose * Point3::new(w.x, w.y, 0.0)).coords;
         let mut c = [0.0; CAMERA_LEN];
         c.copy_from_slice(&x[..CAMERA_LEN]);
-        let Some((q, dc, dp)) = crate::camera::project_with_jacobian(&c, &p) else {
+        let Some((q, dc, dp)) = robocal_core::camera::project_with_jacobian(&c, &p) else {
             return false;
         };
         let m = self.obs[v][k];
@@ -234,7 +222,7 @@ impl Residuals for Bundle<'_> {
 }
 
 /// Calibrates the camera from views of the board.
-pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
+pub fn estimate(views: &[ViewObs], params: &Params) -> Result<CameraEstimate> {
     let (k0, poses0) = closed_form(views)?;
     let mut camera = Camera {
         intrinsics: k0,
@@ -304,8 +292,8 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
     for (j, sd) in camera_sd.iter_mut().enumerate() {
         *sd = (cov[(j, j)] * s2).max(0.0).sqrt();
     }
-    let (view_rms_px, rms_px) = crate::extrinsics::reprojection_rms(&camera, &poses, views, &obs);
-    Ok(Estimate {
+    let (view_rms_px, rms_px) = reprojection_rms(&camera, &poses, views, &obs);
+    Ok(CameraEstimate {
         camera,
         camera_sd,
         poses,
@@ -315,45 +303,42 @@ pub fn estimate(views: &[ViewObs], params: &Params) -> Result<Estimate> {
     })
 }
 
-/// Stage `intrinsics`.
-pub struct IntrinsicsStage;
-
-impl crate::stage::Stage for IntrinsicsStage {
-    const KIND: &'static str = "intrinsics";
-    type Params = Params;
-    type Input<'a> = &'a [ViewObs];
-    type Output = Estimate;
-    fn run(params: &Params, views: &[ViewObs]) -> Result<Estimate> {
-        estimate(views, params)
+crate::inputs! {
+    /// Input of `intrinsics`: the identified board views.
+    pub struct Inputs<'a> {
+        pub views: &'a Views,
     }
 }
 
-pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
-    kind: "intrinsics",
-    summary: "Zhang's closed form, then Levenberg–Marquardt over the camera and the views' poses",
-    inputs: &[crate::stage::port("views", "Views")],
-    outputs: &[crate::stage::port("camera", "Camera")],
-    check: crate::stage::check::<Params>,
-    schema: crate::stage::schema::<Params>,
-    run: node,
-};
+crate::outputs! {
+    /// Output of `intrinsics`: the camera from the views alone.
+    pub struct Outputs {
+        pub camera: CameraEstimate,
+    }
+}
 
-fn node(
-    _ctx: &crate::flow::Ctx<'_>,
-    params: &serde_json::Value,
-    inputs: &crate::flow::Inputs<'_>,
-) -> Result<Vec<crate::flow::Value>> {
-    let params: Params = crate::stage::params(params)?;
-    let views = inputs.get("views", crate::flow::Value::as_views)?;
-    Ok(vec![crate::flow::Value::Camera(std::sync::Arc::new(
-        estimate(&views.views, &params)?,
-    ))])
+/// Stage `intrinsics`.
+pub struct IntrinsicsStage;
+
+impl Stage for IntrinsicsStage {
+    const KIND: &'static str = "intrinsics";
+    const SUMMARY: &'static str =
+        "Zhang's closed form, then Levenberg–Marquardt over the camera and the views' poses";
+    type Params = Params;
+    type Inputs<'a> = Inputs<'a>;
+    type Outputs = Outputs;
+
+    fn run(_ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        Ok(Outputs {
+            camera: estimate(&i.views.views, params)?,
+        })
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::iso_from_rotvec;
+    use robocal_core::geometry::iso_from_rotvec;
 
     #[test]
     fn bundle_jacobian_agrees_with_central_differences() {

@@ -7,11 +7,14 @@
 //! the plane is the total-least-squares plane of all poses' points with the same trimming.
 //! `n·p_c + d = 0` with |n| = 1 and d < 0 (the plane in front of the camera).
 
-use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector2, Vector3};
+use nalgebra::{Matrix3, SymmetricEigen, Vector2, Vector3};
 
-use crate::camera::Camera;
-use crate::geometry::Iso3;
-use crate::solve::robust_sigma;
+use robocal_core::camera::Camera;
+use robocal_core::geometry::{Iso3, Plane};
+use robocal_core::solve::robust_sigma;
+
+use crate::stage::{Ctx, Stage};
+use crate::vocab::{CameraEstimate, LaserPlane as Fit, Poses, StripeCentres, Views};
 use crate::{Error, Result};
 
 /// Parameters of `laser_plane`.
@@ -29,21 +32,9 @@ impl Default for Params {
     }
 }
 
-/// The fitted plane.
-#[derive(Debug, Clone)]
-pub struct Fit {
-    pub normal: Vector3<f64>,
-    pub d_mm: f64,
-    /// RMS distance of the kept points from the plane, mm.
-    pub fit_rms_mm: f64,
-    /// Per view, the stripe pixels kept.
-    pub kept: Vec<Vec<Vector2<f64>>>,
-    pub points: usize,
-}
-
 fn degenerate(reason: impl Into<String>) -> Error {
     Error::Degenerate {
-        stage: "laser_plane",
+        stage: LaserPlane::KIND,
         reason: reason.into(),
     }
 }
@@ -178,87 +169,49 @@ pub fn fit(
         }
     }
     Ok(Fit {
-        normal,
-        d_mm: d,
+        plane: Plane { normal, d_mm: d },
         fit_rms_mm: (ssr / n.max(1) as f64).sqrt(),
         kept,
         points: n,
     })
 }
 
-/// The point where a pixel's ray meets the plane, in the camera frame.
-pub fn intersect(
-    camera: &Camera,
-    normal: &Vector3<f64>,
-    d_mm: f64,
-    q: Vector2<f64>,
-) -> Result<Option<Point3<f64>>> {
-    Ok(intersect_ray(normal, d_mm, &camera.ray(q)?))
+crate::inputs! {
+    /// Input of `laser_plane`: the camera, the views with their own poses, and the stripes.
+    pub struct Inputs<'a> {
+        pub camera: &'a CameraEstimate,
+        pub views: &'a Views,
+        pub poses: &'a Poses,
+        pub stripes: &'a StripeCentres,
+    }
 }
 
-/// Where the viewing ray `ray` (camera frame, any length) meets the plane `n·p + d = 0` in
-/// front of the camera; `None` when it runs parallel to it or meets it behind.
-pub fn intersect_ray(normal: &Vector3<f64>, d_mm: f64, ray: &Vector3<f64>) -> Option<Point3<f64>> {
-    let denom = normal.dot(ray);
-    if denom.abs() < 1e-12 {
-        return None;
+crate::outputs! {
+    /// Output of `laser_plane`.
+    pub struct Outputs {
+        pub plane: Fit,
     }
-    let s = -d_mm / denom;
-    (s > 0.0).then(|| Point3::from(ray * s))
 }
 
 /// Stage `laser_plane`.
 pub struct LaserPlane;
 
-/// Input of `laser_plane`.
-pub struct Input<'a> {
-    pub camera: &'a Camera,
-    /// A_i per view.
-    pub poses: &'a [Iso3],
-    /// Stripe centres per view (empty where the view has none).
-    pub stripes: &'a [Vec<Vector2<f64>>],
-}
-
-impl crate::stage::Stage for LaserPlane {
+impl Stage for LaserPlane {
     const KIND: &'static str = "laser_plane";
+    const SUMMARY: &'static str =
+        "stripe points on each pose's board plane, robust lines, total-least-squares plane";
     type Params = Params;
-    type Input<'a> = Input<'a>;
-    type Output = Fit;
-    fn run(params: &Params, input: Input<'_>) -> Result<Fit> {
-        fit(input.camera, input.poses, input.stripes, params)
+    type Inputs<'a> = Inputs<'a>;
+    type Outputs = Outputs;
+
+    fn run(_ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        Ok(Outputs {
+            plane: fit(
+                &i.camera.camera,
+                &i.poses.0,
+                &i.stripes.for_views(&i.views.views),
+                params,
+            )?,
+        })
     }
-}
-
-pub const INFO: crate::stage::KindInfo = crate::stage::KindInfo {
-    kind: "laser_plane",
-    summary: "stripe points on each pose's board plane, robust lines, total-least-squares plane",
-    inputs: &[
-        crate::stage::port("camera", "Camera"),
-        crate::stage::port("views", "Views"),
-        crate::stage::port("poses", "Poses"),
-        crate::stage::port("stripes", "StripeCentres"),
-    ],
-    outputs: &[crate::stage::port("plane", "LaserPlane")],
-    check: crate::stage::check::<Params>,
-    schema: crate::stage::schema::<Params>,
-    run: node,
-};
-
-fn node(
-    _ctx: &crate::flow::Ctx<'_>,
-    params: &serde_json::Value,
-    inputs: &crate::flow::Inputs<'_>,
-) -> Result<Vec<crate::flow::Value>> {
-    use crate::flow::Value;
-    let params: Params = crate::stage::params(params)?;
-    let camera = inputs.get("camera", Value::as_camera)?;
-    let views = inputs.get("views", Value::as_views)?;
-    let poses = inputs.get("poses", Value::as_poses)?;
-    let stripes = inputs.get("stripes", Value::as_stripe_centres)?;
-    Ok(vec![Value::LaserPlane(std::sync::Arc::new(fit(
-        &camera.camera,
-        &poses.0,
-        &stripes.for_views(&views.views),
-        &params,
-    )?))])
 }

@@ -1,25 +1,26 @@
 //! Every stage kind, registered in this one place: adding a stage is its own file plus one
 //! line here. The pipeline resolves `kind:` names and port types against this list.
 
-use crate::stage::KindInfo;
+use crate::stage::{KindInfo, info};
 use crate::{
-    circles, cloud, decode, external, extrinsics, handeye, intrinsics, joint_refine, laser_plane,
-    sphere_fit, stripe,
+    circles, cloud, crop, decode, external, extrinsics, handeye, intrinsics, joint_refine,
+    laser_plane, sphere_fit, stripe,
 };
 
 /// The stage kinds, in their natural order.
 pub const KINDS: &[KindInfo] = &[
-    decode::INFO,
-    circles::INFO,
-    stripe::INFO,
-    intrinsics::INFO,
-    extrinsics::INFO,
-    laser_plane::INFO,
-    handeye::INFO,
-    joint_refine::INFO,
-    cloud::INFO,
-    sphere_fit::INFO,
-    external::INFO,
+    info::<decode::Decode>(),
+    info::<circles::Circles>(),
+    info::<stripe::Stripe>(),
+    info::<intrinsics::IntrinsicsStage>(),
+    info::<extrinsics::Extrinsics>(),
+    info::<laser_plane::LaserPlane>(),
+    info::<handeye::HandEye>(),
+    info::<joint_refine::JointRefine>(),
+    info::<cloud::Cloud>(),
+    info::<crop::Crop>(),
+    info::<sphere_fit::SphereFit>(),
+    info::<external::External>(),
 ];
 
 /// The registered kind of this name.
@@ -30,27 +31,16 @@ pub fn find(kind: &str) -> Option<&'static KindInfo> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::stage::Stage;
 
     #[test]
-    fn kinds_are_unique_and_match_their_stages() {
-        let mut names: Vec<&str> = KINDS.iter().map(|k| k.kind).collect();
-        names.sort_unstable();
-        names.dedup();
-        assert_eq!(names.len(), KINDS.len(), "duplicate stage kind");
-        for kind in [
-            decode::Decode::KIND,
-            circles::Circles::KIND,
-            stripe::Stripe::KIND,
-            intrinsics::IntrinsicsStage::KIND,
-            extrinsics::Extrinsics::KIND,
-            laser_plane::LaserPlane::KIND,
-            handeye::HandEye::KIND,
-            joint_refine::JointRefine::KIND,
-            cloud::Cloud::KIND,
-            sphere_fit::SphereFit::KIND,
-        ] {
-            assert!(find(kind).is_some(), "{kind} is not registered");
+    fn kinds_are_unique() {
+        for (i, k) in KINDS.iter().enumerate() {
+            assert!(
+                KINDS[..i].iter().all(|o| o.kind != k.kind),
+                "stage kind {} registered twice",
+                k.kind
+            );
+            assert_eq!(find(k.kind).map(|f| f.kind), Some(k.kind));
         }
         assert!(find("no_such_stage").is_none());
     }
@@ -61,7 +51,7 @@ mod tests {
             for ports in [k.inputs, k.outputs] {
                 for (i, p) in ports.iter().enumerate() {
                     assert!(
-                        crate::flow::TYPES.contains(&p.ty),
+                        crate::vocab::TYPES.contains(&p.ty),
                         "{}.{}: unknown type {}",
                         k.kind,
                         p.name,
@@ -75,6 +65,7 @@ mod tests {
                     );
                 }
             }
+            assert!(!k.outputs.is_empty(), "{}: no outputs", k.kind);
             assert!(
                 k.outputs.iter().all(|p| !p.optional),
                 "{}: outputs are never optional",
@@ -86,8 +77,8 @@ mod tests {
                 (k.check)(&serde_json::json!({})).expect("empty params");
             }
         }
-        for p in crate::flow::SOURCE {
-            assert!(crate::flow::TYPES.contains(&p.ty), "session.{}", p.name);
+        for p in crate::vocab::SOURCE {
+            assert!(crate::vocab::TYPES.contains(&p.ty), "session.{}", p.name);
         }
     }
 
@@ -106,5 +97,8 @@ mod tests {
             "{}",
             e.message
         );
+        let external = find("external").expect("registered");
+        let e = (external.check)(&serde_json::json!({})).expect_err("no command");
+        assert_eq!(e.path, vec![crate::stage::PathStep::Key("command".into())]);
     }
 }

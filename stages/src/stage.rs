@@ -1,53 +1,191 @@
 //! The stage plugin interface.
 //!
-//! A stage has two faces. Its typed, per-unit API is a unit type implementing [`Stage`]: a kind
-//! name (what the YAML pipeline calls it), a params struct (serde, unknown fields refused, every
-//! field defaulted), a typed input and a typed output. Its DAG face is its [`KindInfo`]:
-//! session-level ports ([`crate::flow`]), the params check and schema, and the node function the
-//! pipeline runs. Stages do not know each other; the order they run in is the caller's
-//! ([`crate::calibrate`] composes the node functions in their natural order; the pipeline's DAG
-//! wires them by their ports). Every stage kind is listed once, in [`crate::registry`].
+//! A stage is a unit type implementing [`Stage`]: its kind name (what a pipeline's YAML calls
+//! it, written once), a summary, a params struct (serde, unknown fields refused, every field
+//! defaulted), and typed inputs and outputs, each a struct whose fields are the ports: a field's
+//! name is the port's name and its type, a vocabulary type ([`crate::vocab`]), the port's type.
+//! [`inputs!`](crate::inputs) and [`outputs!`](crate::outputs) declare them and derive the port
+//! lists from the field types, so the graph's wiring is checked against the Rust types when a
+//! pipeline is planned, before anything runs.
+//!
+//! The registry ([`crate::registry`]) holds each kind's [`KindInfo`], made by [`info`] from
+//! the `Stage` impl alone: the port lists, the params check and schema, and the node function
+//! the runner calls. Stages do not know each other: a stage file imports the core and the
+//! vocabulary, never another stage; the order they run in is the graph's.
 
-use crate::Result;
+use robocal_core::session::Session;
+
+pub use crate::vocab::Port;
+use crate::vocab::{PortType, Value};
+use crate::{Error, Result};
+
+/// What every node of one session's run may read besides its inputs: the session itself
+/// (target, image size, reference), and how many nodes read the node's outputs (a set of
+/// [`crate::vocab::Images`] keeps what a later reader would decode again).
+pub struct Ctx<'a> {
+    pub session: &'a Session,
+    pub readers: usize,
+}
 
 /// A calibration stage.
 pub trait Stage {
     /// The name of the stage kind in pipeline configurations.
     const KIND: &'static str;
+    /// One line on what it does, for `robocal explain` and the schema.
+    const SUMMARY: &'static str;
     /// Its parameters, as a config's `params:` block.
-    type Params: Default + Clone + std::fmt::Debug + serde::de::DeserializeOwned;
-    /// What it consumes (borrowed from the caller).
-    type Input<'a>;
-    /// What it produces.
-    type Output;
-    /// Runs the stage. An `Err` is a failure of the whole session's calibration; outcomes a
-    /// session survives (a rejected view, a frame without stripe) are part of `Output`.
-    fn run(params: &Self::Params, input: Self::Input<'_>) -> Result<Self::Output>;
+    type Params: Default + serde::de::DeserializeOwned + schemars::JsonSchema;
+    /// What it consumes: a struct of borrowed port values ([`inputs!`](crate::inputs)).
+    type Inputs<'a>: InputSet<'a>;
+    /// What it produces: a struct of owned port values ([`outputs!`](crate::outputs)).
+    type Outputs: OutputSet;
+
+    /// Checks params beyond their types (a required field, a range); the default accepts any
+    /// that deserialise.
+    fn check(_params: &Self::Params) -> std::result::Result<(), ParamsError> {
+        Ok(())
+    }
+
+    /// Runs the stage on one session. An `Err` is a failure of the session's run; outcomes a
+    /// session survives (a rejected view, a frame without stripe) are part of the outputs.
+    fn run(ctx: &Ctx<'_>, params: &Self::Params, inputs: Self::Inputs<'_>)
+    -> Result<Self::Outputs>;
 }
 
-/// A port of a stage kind: its name, the type that flows through it (one of
-/// [`crate::flow::TYPES`]) and, for inputs, whether the node runs without it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Port {
-    pub name: &'static str,
-    pub ty: &'static str,
-    pub optional: bool,
+/// A stage's inputs as a set of ports: made by [`inputs!`](crate::inputs).
+pub trait InputSet<'a>: Sized {
+    /// The ports, in the order of the struct's fields.
+    const PORTS: &'static [Port];
+    /// The inputs from the values on the ports, in the order of [`InputSet::PORTS`] (`None`
+    /// where a port is absent); the name of the first required port without its value.
+    fn take(values: &[Option<&'a Value>]) -> std::result::Result<Self, &'static str>;
 }
+
+/// A stage's outputs as a set of ports: made by [`outputs!`](crate::outputs).
+pub trait OutputSet {
+    /// The ports, in the order of the struct's fields.
+    const PORTS: &'static [Port];
+    /// The values, in the order of [`OutputSet::PORTS`].
+    fn into_values(self) -> Vec<Value>;
+}
+
+/// One field of an input struct: `&'a T` (a required port) or `Option<&'a T>` (an optional
+/// one), `T` a port type.
+pub trait Slot<'a>: Sized {
+    const TY: &'static str;
+    const OPTIONAL: bool;
+    /// The field from its port's value; `None` when a required port has none.
+    fn take(v: Option<&'a Value>) -> Option<Self>;
+}
+
+impl<'a, T: PortType> Slot<'a> for &'a T {
+    const TY: &'static str = T::NAME;
+    const OPTIONAL: bool = false;
+    fn take(v: Option<&'a Value>) -> Option<Self> {
+        v.and_then(T::from_value)
+    }
+}
+
+impl<'a, T: PortType> Slot<'a> for Option<&'a T> {
+    const TY: &'static str = T::NAME;
+    const OPTIONAL: bool = true;
+    fn take(v: Option<&'a Value>) -> Option<Self> {
+        Some(v.and_then(T::from_value))
+    }
+}
+
+/// Declares a stage's input struct: each field a port, `&'a T` required or `Option<&'a T>`
+/// optional, with `T` a vocabulary type; the struct implements [`InputSet`].
+///
+/// ```text
+/// robocal_stages::inputs! {
+///     /// Inputs of `laser_plane`.
+///     pub struct Inputs<'a> {
+///         pub camera: &'a CameraEstimate,
+///         pub stripes: Option<&'a StripeCentres>,
+///     }
+/// }
+/// ```
+#[macro_export]
+macro_rules! inputs {
+    (
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident<$a:lifetime> {
+            $($(#[$fmeta:meta])* $fvis:vis $field:ident: $ty:ty),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        $vis struct $name<$a> {
+            $($(#[$fmeta])* $fvis $field: $ty,)*
+        }
+
+        impl<$a> $crate::stage::InputSet<$a> for $name<$a> {
+            const PORTS: &'static [$crate::stage::Port] = &[$($crate::stage::Port {
+                name: stringify!($field),
+                ty: <$ty as $crate::stage::Slot<$a>>::TY,
+                optional: <$ty as $crate::stage::Slot<$a>>::OPTIONAL,
+            }),*];
+
+            fn take(
+                values: &[Option<&$a $crate::vocab::Value>],
+            ) -> std::result::Result<Self, &'static str> {
+                let mut values = values.iter().copied();
+                Ok(Self {
+                    $($field: <$ty as $crate::stage::Slot<$a>>::take(values.next().flatten())
+                        .ok_or(stringify!($field))?,)*
+                })
+            }
+        }
+    };
+}
+
+/// Declares a stage's output struct: each field a port of its vocabulary type; the struct
+/// implements [`OutputSet`].
+#[macro_export]
+macro_rules! outputs {
+    (
+        $(#[$meta:meta])*
+        $vis:vis struct $name:ident {
+            $($(#[$fmeta:meta])* $fvis:vis $field:ident: $ty:ty),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        $vis struct $name {
+            $($(#[$fmeta])* $fvis $field: $ty,)*
+        }
+
+        impl $crate::stage::OutputSet for $name {
+            const PORTS: &'static [$crate::stage::Port] = &[$($crate::stage::Port::required(
+                stringify!($field),
+                <$ty as $crate::vocab::PortType>::NAME,
+            )),*];
+
+            fn into_values(self) -> Vec<$crate::vocab::Value> {
+                vec![$($crate::vocab::PortType::into_value(self.$field)),*]
+            }
+        }
+    };
+}
+
+/// How a kind runs as a graph node: its params (as the config's JSON-like value), the values
+/// on its input ports in their declared order (`None` where absent), and its outputs in the
+/// order of its declared output ports.
+pub type NodeFn = fn(&Ctx<'_>, &serde_json::Value, &[Option<&Value>]) -> Result<Vec<Value>>;
 
 /// What the registry knows of a stage kind: enough to validate a config, print its schema
-/// and run it as a DAG node ([`crate::flow`]).
+/// and run it as a node. Made from the [`Stage`] impl by [`info`].
 #[derive(Clone, Copy)]
 pub struct KindInfo {
     pub kind: &'static str,
     pub summary: &'static str,
     pub inputs: &'static [Port],
     pub outputs: &'static [Port],
-    /// Checks a `params:` value against the kind's params struct.
+    /// Checks a `params:` value against the kind's params.
     pub check: fn(&serde_json::Value) -> std::result::Result<(), ParamsError>,
     /// The params struct's JSON Schema.
     pub schema: fn(&mut schemars::SchemaGenerator) -> schemars::Schema,
     /// Runs the kind on one session.
-    pub run: crate::flow::NodeFn,
+    pub run: NodeFn,
 }
 
 impl std::fmt::Debug for KindInfo {
@@ -60,22 +198,41 @@ impl std::fmt::Debug for KindInfo {
     }
 }
 
-/// Shorthand for a required port.
-pub const fn port(name: &'static str, ty: &'static str) -> Port {
-    Port {
-        name,
-        ty,
-        optional: false,
+/// The registry's entry of stage `S`.
+pub const fn info<S: Stage>() -> KindInfo {
+    KindInfo {
+        kind: S::KIND,
+        summary: S::SUMMARY,
+        inputs: <S::Inputs<'static> as InputSet<'static>>::PORTS,
+        outputs: <S::Outputs as OutputSet>::PORTS,
+        check: check_params::<S>,
+        schema: schema::<S::Params>,
+        run: run_node::<S>,
     }
 }
 
-/// Shorthand for an optional input port.
-pub const fn optional(name: &'static str, ty: &'static str) -> Port {
-    Port {
-        name,
-        ty,
-        optional: true,
-    }
+fn check_params<S: Stage>(value: &serde_json::Value) -> std::result::Result<(), ParamsError> {
+    S::check(&params::<S::Params>(value)?)
+}
+
+fn run_node<'v, S: Stage>(
+    ctx: &Ctx<'_>,
+    value: &serde_json::Value,
+    values: &[Option<&'v Value>],
+) -> Result<Vec<Value>> {
+    let p: S::Params = params(value).map_err(|e| Error::Params {
+        kind: S::KIND,
+        message: e.message.clone(),
+    })?;
+    S::check(&p).map_err(|e| Error::Params {
+        kind: S::KIND,
+        message: e.message,
+    })?;
+    let inputs = <S::Inputs<'v> as InputSet<'v>>::take(values).map_err(|port| Error::Wiring {
+        kind: S::KIND,
+        port,
+    })?;
+    Ok(S::run(ctx, &p, inputs)?.into_values())
 }
 
 /// One step of the path to a bad value inside `params:`.
@@ -90,6 +247,16 @@ pub enum PathStep {
 pub struct ParamsError {
     pub path: Vec<PathStep>,
     pub message: String,
+}
+
+impl ParamsError {
+    /// A problem with the field `key` of the params.
+    pub fn at(key: &str, message: impl Into<String>) -> Self {
+        Self {
+            path: vec![PathStep::Key(key.into())],
+            message: message.into(),
+        }
+    }
 }
 
 /// Reads a kind's params from the config's value (`null` or absent: every default).
@@ -116,25 +283,7 @@ pub fn params<P: serde::de::DeserializeOwned + Default>(
     })
 }
 
-/// [`KindInfo::check`] for a params struct.
-pub fn check<P: serde::de::DeserializeOwned + Default>(
-    value: &serde_json::Value,
-) -> std::result::Result<(), ParamsError> {
-    params::<P>(value).map(|_| ())
-}
-
 /// [`KindInfo::schema`] for a params struct.
 pub fn schema<P: schemars::JsonSchema>(g: &mut schemars::SchemaGenerator) -> schemars::Schema {
     g.subschema_for::<P>()
-}
-
-/// A params error as a stage error (the runner has checked params at validation; this only
-/// guards a config edited between the two).
-impl From<ParamsError> for crate::Error {
-    fn from(e: ParamsError) -> Self {
-        crate::Error::Degenerate {
-            stage: "params",
-            reason: e.message,
-        }
-    }
 }

@@ -2,16 +2,14 @@
 //! and on degenerate input (an error that says why).
 
 use nalgebra::{Point3, Vector2, Vector3};
-use robocal_stages::camera::{Camera, Distortion, Intrinsics};
-use robocal_stages::centroid_bias;
-use robocal_stages::extrinsics::{self, ViewObs};
-use robocal_stages::geometry::{Iso3, iso_from_rotvec, pose_difference};
-use robocal_stages::handeye;
-use robocal_stages::intrinsics;
-use robocal_stages::joint_refine::{self, Observations, Start};
-use robocal_stages::laser_plane;
-use robocal_stages::solve::params::DistortionModel;
-use robocal_stages::sphere_fit;
+use robocal_core::camera::{Camera, Distortion, Intrinsics};
+use robocal_core::centroid_bias;
+use robocal_core::geometry::{Iso3, Plane, iso_from_rotvec, pose_difference};
+use robocal_core::observation::ViewObs;
+use robocal_core::solve::joint::{self as joint_refine, Observations, Start};
+use robocal_core::solve::params::DistortionModel;
+use robocal_core::solve::pose as extrinsics;
+use robocal_stages::{handeye, intrinsics, laser_plane, sphere_fit};
 
 const PITCH: f64 = 5.0;
 const RADIUS: f64 = 1.25;
@@ -202,18 +200,15 @@ fn handeye_exact_and_joint_refine_exact() {
     }
     // The hand-eye stage (linear, then refined on the images with the camera held).
     {
-        use robocal_stages::stage::Stage;
         let v = views(&cam, &poses, true);
-        let out = handeye::HandEye::run(
+        let out = handeye::solve(
+            &cam,
+            1e-3,
+            &v,
+            &robot,
+            &poses,
+            Point3::new(20.0, 15.0, 0.0),
             &handeye::Params::default(),
-            handeye::Input {
-                camera: &cam,
-                camera_rms_px: 1e-3,
-                views: &v,
-                robot: &robot,
-                poses: &poses,
-                board_centre_mm: Point3::new(20.0, 15.0, 0.0),
-            },
         )
         .expect("hand-eye");
         assert!(
@@ -221,10 +216,8 @@ fn handeye_exact_and_joint_refine_exact() {
             "{}",
             out.chain_rms_px
         );
-        for (est, truth) in [
-            (out.refined.hand_eye.expect("X"), hand_eye()),
-            (out.refined.robot_world.expect("Z"), robot_world()),
-        ] {
+        let xz = out.refined.hand_eye.expect("X, Z");
+        for (est, truth) in [(xz.x, hand_eye()), (xz.z, robot_world())] {
             let (r, t) = pose_difference(&est, &truth);
             assert!(r < 1e-9 && t < 1e-6, "handeye refined: {r} rad {t} mm");
         }
@@ -245,7 +238,10 @@ fn handeye_exact_and_joint_refine_exact() {
         hand_eye: Some(hand_eye() * nudge),
         robot_world: Some(nudge * robot_world()),
         poses: poses.clone(),
-        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
+        plane: Some(Plane {
+            normal: (n + Vector3::new(0.003, 0.0, -0.002)).normalize(),
+            d_mm: d + 0.2,
+        }),
     };
     let obs = Observations {
         views: &v,
@@ -265,14 +261,15 @@ fn handeye_exact_and_joint_refine_exact() {
     for (a, b) in [(k.fu, t.fu), (k.fv, t.fv), (k.u0, t.u0), (k.v0, t.v0)] {
         assert!(rel(a, b) < 1e-9, "{a} vs {b}");
     }
-    for (est, truth) in [
-        (r.hand_eye.expect("X"), hand_eye()),
-        (r.robot_world.expect("Z"), robot_world()),
-    ] {
+    let xz = r.hand_eye.expect("X, Z");
+    for (est, truth) in [(xz.x, hand_eye()), (xz.z, robot_world())] {
         let (rr, tt) = pose_difference(&est, &truth);
         assert!(rr < 1e-9 && tt < 1e-6, "joint: {rr} rad {tt} mm");
     }
-    let (ne, de) = r.plane.expect("plane");
+    let Plane {
+        normal: ne,
+        d_mm: de,
+    } = r.plane.expect("plane").plane;
     assert!(
         (ne - n).norm() < 1e-9 && rel(de, d) < 1e-9,
         "plane {ne} {de}"
@@ -286,7 +283,9 @@ fn laser_plane_exact_and_noisy() {
     let s = stripes(&cam, &poses, plane());
     let f = laser_plane::fit(&cam, &poses, &s, &laser_plane::Params::default()).expect("plane");
     let (n, d) = plane();
-    assert!((f.normal - n).norm() < 1e-9 && rel(f.d_mm, d) < 1e-9 && f.fit_rms_mm < 1e-9);
+    assert!(
+        (f.plane.normal - n).norm() < 1e-9 && rel(f.plane.d_mm, d) < 1e-9 && f.fit_rms_mm < 1e-9
+    );
     // All poses the same: the lines are one line, the plane is undetermined.
     let same = vec![poses[0]; 4];
     let s1 = stripes(&cam, &same, plane());
@@ -487,7 +486,7 @@ fn joint_axes_are_the_chains_derivative() {
     let p_flange = Point3::new(30.0, -20.0, 200.0);
     let axes = chain.joint_axes(&q);
     let p = chain.pose_base_flange(&q) * p_flange;
-    let jac = robocal_stages::kinematics::point_jacobian(&axes, &p.coords);
+    let jac = robocal_core::kinematics::point_jacobian(&axes, &p.coords);
     for (i, (w, _)) in axes.iter().enumerate() {
         let (mut qp, mut qm) = (q, q);
         qp[i] += 1e-4;
@@ -578,10 +577,10 @@ fn sphere_fit_with_encoder_noise() {
 }
 
 /// The HP3 table as written, and a chain with θ0 errors `e` (true θ0 minus written).
-fn hp3() -> robocal_stages::kinematics::DhChain {
+fn hp3() -> robocal_core::kinematics::DhChain {
     let path = std::path::Path::new("../configs/robots/motoman-hp3.yaml");
     let text = std::fs::read_to_string(path).expect("HP3 table");
-    robocal_stages::session::parse_robot(path, &text)
+    robocal_core::session::parse_robot(path, &text)
         .expect("parses")
         .dh
         .expect("has a table")
@@ -597,7 +596,7 @@ fn kinematic_session(
     still: Option<usize>,
     n: usize,
 ) -> (
-    robocal_stages::kinematics::DhChain,
+    robocal_core::kinematics::DhChain,
     Vec<[f64; 6]>,
     Vec<Iso3>,
     Vec<Iso3>,
@@ -645,7 +644,10 @@ fn nudged_start(camera: Camera, nudge: &Iso3, poses: Vec<Iso3>, z: &Iso3) -> Sta
         hand_eye: Some(hand_eye() * nudge),
         robot_world: Some(nudge * z),
         poses,
-        plane: Some(((n + Vector3::new(0.003, 0.0, -0.002)).normalize(), d + 0.2)),
+        plane: Some(Plane {
+            normal: (n + Vector3::new(0.003, 0.0, -0.002)).normalize(),
+            d_mm: d + 0.2,
+        }),
     }
 }
 

@@ -2,7 +2,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod crop;
+mod docs;
 mod rct;
-mod session_reader;
 mod solvers;
 mod zhang;

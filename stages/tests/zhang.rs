@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use nalgebra::Vector2;
-use robocal_stages::extrinsics::ViewObs;
+use robocal_core::observation::ViewObs;
+use robocal_core::solve::params::DistortionModel;
 use robocal_stages::intrinsics::{self, Params};
-use robocal_stages::solve::params::DistortionModel;
 
 fn dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/datasets/zhang-msr")

@@ -4,13 +4,14 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use robocal::calibrate::Overrides;
 use robocal::evaluate::score;
-use robocal_acceptance::copy_dir;
+use robocal_acceptance::{calibrate, copy_dir, json};
+use robocal_core::geometry::Plane;
+use robocal_core::session::Session;
+use robocal_core::session::truth::Truth;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
-use robocal_stages::calibrate::{Params, calibrate};
-use robocal_stages::session::Session;
-use robocal_stages::session::truth::Truth;
 
 use crate::robocal;
 
@@ -25,10 +26,10 @@ fn simulate(root: &Path, preset: &str, seed: u64) -> PathBuf {
 fn paper_session_within_its_bound() {
     let tmp = tempfile::tempdir().expect("tempdir");
     let dir = simulate(tmp.path(), "paper", 11);
-    let session = Session::read(&dir).expect("reads");
-    let cal = calibrate(&session, &Params::default()).expect("calibrates");
+    let calibrated = calibrate(&dir, Overrides::default()).expect("calibrates");
     let truth = Truth::read(&dir.join("truth.yaml")).expect("truth");
-    let s = score(&cal, &truth).expect("scores");
+    let scan = calibrated.scan.as_ref().and_then(|s| s.as_deref().ok());
+    let s = score(&calibrated.calibration, scan, &truth).expect("scores");
     for f in &s.figures {
         eprintln!(
             "{}: error {:.3e} {}, bound {:.3e}",
@@ -56,7 +57,7 @@ fn paper_session_within_its_bound() {
         11,
         "every parameter scored, the sphere included"
     );
-    let json = robocal::report::json(&cal);
+    let json = json(&calibrated);
     assert_eq!(json["format"], "robocal-calibration/1");
     for key in [
         "intrinsics",
@@ -92,12 +93,8 @@ fn board_out_of_view_and_laser_off_are_refused_with_the_reason() {
         let rel = stripe.strip_prefix(&dir).expect("inside");
         std::fs::copy(&p.board_image, laser_off.join(rel)).expect("copy");
     }
-    let e = calibrate(
-        &Session::read(&laser_off).expect("reads"),
-        &Params::default(),
-    )
-    .expect_err("no laser plane");
-    assert!(e.to_string().contains("laser off"), "{e}");
+    let e = calibrate(&laser_off, Overrides::default()).expect_err("no laser plane");
+    assert!(e.error.contains("laser off"), "{e:?}");
     // Board out of view: every board image blank.
     let blank = tmp.path().join("blank");
     copy_dir(&dir, &blank);
@@ -110,9 +107,8 @@ fn board_out_of_view_and_laser_off_are_refused_with_the_reason() {
         let rel = p.board_image.strip_prefix(&dir).expect("inside");
         grey.save(blank.join(rel)).expect("write png");
     }
-    let e = calibrate(&Session::read(&blank).expect("reads"), &Params::default())
-        .expect_err("no board");
-    let msg = e.to_string();
+    let e = calibrate(&blank, Overrides::default()).expect_err("no board");
+    let msg = e.error;
     assert!(
         msg.contains("identified in 0 of 8 views") && msg.contains("pose 0:"),
         "{msg}"
@@ -134,9 +130,9 @@ fn bench_and_flange_sessions_report_what_they_have() {
         opts.variant = variant;
         opts.station = format!("{variant:?}");
         let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
-        let session = Session::read(&dir).expect("reads");
-        let cal = calibrate(&session, &Params::default()).expect("calibrates");
-        let json = robocal::report::json(&cal);
+        let calibrated = calibrate(&dir, Overrides::default()).expect("calibrates");
+        let json = json(&calibrated);
+        let cal = &calibrated.calibration;
         assert_eq!(
             json.get("hand_eye").is_some(),
             robot,
@@ -164,7 +160,7 @@ fn bench_and_flange_sessions_report_what_they_have() {
             k.fu
         );
         let plane = truth.laser_plane.expect("plane truth");
-        let (n, d) = cal.refined.plane.expect("plane");
+        let Plane { normal: n, d_mm: d } = cal.refined.plane.as_ref().expect("plane").plane;
         assert!(
             n.dot(&plane.normal).acos().to_degrees() < 0.03 && (d - plane.d_mm).abs() < 0.03,
             "{variant:?}"
@@ -182,8 +178,8 @@ fn a_noisy_robot_keeps_the_camera_and_plane_from_the_images() {
     // above the images' 0.006 px.
     opts.encoder_sigma_deg = 0.005;
     let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
-    let cal =
-        calibrate(&Session::read(&dir).expect("reads"), &Params::default()).expect("calibrates");
+    let calibrated = calibrate(&dir, Overrides::default()).expect("calibrates");
+    let cal = &calibrated.calibration;
     assert!(cal.robot_inaccurate, "flagged");
     assert!(
         cal.warnings.iter().any(|w| w.contains("pose space")),
@@ -204,17 +200,25 @@ fn a_noisy_robot_keeps_the_camera_and_plane_from_the_images() {
         k.fu
     );
     let plane = truth.laser_plane.expect("plane truth");
-    let (n, d) = cal.refined.plane.expect("the plane is estimated");
+    let Plane { normal: n, d_mm: d } = cal
+        .refined
+        .plane
+        .as_ref()
+        .expect("the plane is estimated")
+        .plane;
     assert!(n.dot(&plane.normal).acos().to_degrees() < 0.015, "normal");
     assert!((d - plane.d_mm).abs() < 0.01, "d {d} vs {}", plane.d_mm);
     // X comes from the pose-space fit, within the robot's own error (0.04 mm, 0.005°).
     let (x, xt) = (
-        cal.refined.hand_eye.expect("X"),
+        cal.refined.hand_eye.as_ref().expect("X").x,
         truth.hand_eye.expect("X truth"),
     );
     assert!(
         (x.translation.vector - xt.translation.vector).norm() < 0.2,
         "X {x:?}"
     );
-    assert!(matches!(cal.scan, Some(Ok(_))), "the sphere is measured");
+    assert!(
+        matches!(calibrated.scan, Some(Ok(_))),
+        "the sphere is measured"
+    );
 }

@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use robocal_stages::session::Session;
+use robocal_core::session::Session;
 
 use crate::robocal;
 

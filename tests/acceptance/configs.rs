@@ -1,8 +1,8 @@
 //! The files shipped under configs/ are valid.
 
 use robocal_acceptance::repo_root;
+use robocal_core::session::read_robot_file;
 use robocal_datasets::scenario::Scenario;
-use robocal_stages::session::read_robot_file;
 
 #[test]
 fn the_hp3_table_is_the_papers() {
@@ -55,7 +55,7 @@ fn errors_of(text: &str) -> (Vec<String>, Vec<String>) {
     let dir = tempfile::tempdir().expect("tmp");
     let f = dir.path().join("c.yaml");
     std::fs::write(&f, text).expect("write");
-    let short = |d: &robocal_stages::Diagnostic| {
+    let short = |d: &robocal_core::Diagnostic| {
         format!(
             "{}:{}: {}",
             d.line.unwrap_or(0),
@@ -135,7 +135,7 @@ fn each_validation_error_class_has_its_message() {
     assert_eq!(
         e,
         [
-            "5:19: node `d`: unknown stage kind `circle`; known kinds: decode, circles, stripe, intrinsics, extrinsics, laser_plane, handeye, joint_refine, cloud, sphere_fit, external"
+            "5:19: node `d`: unknown stage kind `circle`; known kinds: decode, circles, stripe, intrinsics, extrinsics, laser_plane, handeye, joint_refine, cloud, crop, sphere_fit, external"
         ]
     );
     // An input that resolves to nothing names the node, and what exists.
@@ -210,7 +210,7 @@ fn each_validation_error_class_has_its_message() {
 /// and the cluster ones shard through the environment robocal reads.
 #[test]
 fn deploy_files_parse_and_run_the_nightly_config() {
-    use robocal_stages::session::yaml::{Node, Value, parse};
+    use robocal_core::session::yaml::{Node, Value, parse};
     let deploy = repo_root().join("deploy");
     let read =
         |p: &str| std::fs::read_to_string(deploy.join(p)).unwrap_or_else(|e| panic!("{p}: {e}"));

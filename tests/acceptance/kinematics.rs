@@ -9,14 +9,13 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Point3;
+use robocal::calibrate::{Calibrated, Overrides};
+use robocal_core::geometry::pose_difference;
+use robocal_core::kinematics::DhChain;
+use robocal_core::session::Session;
+use robocal_core::session::truth::Truth;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
-use robocal_stages::calibrate::{Calibration, Params, calibrate};
-use robocal_stages::geometry::pose_difference;
-use robocal_stages::joint_refine::KinematicsModel;
-use robocal_stages::kinematics::DhChain;
-use robocal_stages::session::Session;
-use robocal_stages::session::truth::Truth;
 
 const ERROR_DEG: [f64; 6] = [0.03, -0.03, 0.03, -0.03, 0.03, -0.03];
 
@@ -29,12 +28,21 @@ fn simulate(root: &Path, seed: u64, error: [f64; 6], encoder_sigma_deg: f64) -> 
     write_session(&cell, &opts, root).expect("simulates")
 }
 
-fn calibrated(dir: &Path, kinematics: bool) -> Calibration {
-    let mut params = Params::default();
-    if kinematics {
-        params.joint_refine.kinematics = KinematicsModel::Theta0;
-    }
-    calibrate(&Session::read(dir).expect("reads"), &params).expect("calibrates")
+fn calibrated(dir: &Path, kinematics: bool) -> Calibrated {
+    let overrides = Overrides {
+        kinematics,
+        ..Overrides::default()
+    };
+    robocal_acceptance::calibrate(dir, overrides).expect("calibrates")
+}
+
+/// The θ0 fit of a calibration with `--kinematics`.
+fn theta0(c: &Calibrated) -> &robocal_core::solve::joint::KinematicFit {
+    c.calibration
+        .refined
+        .kinematics
+        .as_ref()
+        .expect("θ0 estimated")
 }
 
 /// Errors of one calibration: θ0 (deg, per joint, estimated ones), X and Z (deg, mm), the
@@ -54,17 +62,18 @@ struct Errors {
     centre_nse: f64,
 }
 
-fn errors(cal: &Calibration, truth: &Truth, chain: &DhChain, error: &[f64; 6]) -> Errors {
-    let r = &cal.refined;
+fn errors(c: &Calibrated, truth: &Truth, chain: &DhChain, error: &[f64; 6]) -> Errors {
+    let r = &c.calibration.refined;
+    let xz = r.hand_eye.as_ref().expect("X, Z");
     let (l, rr) = chain.end_joint_gauge(error);
     let x_true = rr * truth.hand_eye.expect("X truth");
     let z_true = l.inverse() * truth.robot_world.expect("Z truth");
-    let (xr, xt) = pose_difference(&r.hand_eye.expect("X"), &x_true);
-    let (zr, zt) = pose_difference(&r.robot_world.expect("Z"), &z_true);
+    let (xr, xt) = pose_difference(&xz.x, &x_true);
+    let (zr, zt) = pose_difference(&xz.z, &z_true);
     let sphere = truth.sphere.as_ref().expect("sphere truth");
     let c_true = l.inverse() * Point3::from(sphere.center_base_mm);
-    let Some(Ok(scan)) = &cal.scan else {
-        panic!("no sphere: {:?}", cal.scan)
+    let Some(Ok(scan)) = &c.scan else {
+        panic!("no sphere: {:?}", c.scan)
     };
     let theta0 = match &r.kinematics {
         Some(k) => (0..6)
@@ -83,7 +92,7 @@ fn errors(cal: &Calibration, truth: &Truth, chain: &DhChain, error: &[f64; 6]) -
         x: (xr.to_degrees(), xt),
         z: (zr.to_degrees(), zt),
         centre_mm: (scan.sphere.center_mm - c_true).norm(),
-        centre_board_mm: (r.robot_world.expect("Z").inverse() * scan.sphere.center_mm
+        centre_board_mm: (xz.z.inverse() * scan.sphere.center_mm
             - truth.robot_world.expect("Z truth").inverse() * Point3::from(sphere.center_base_mm))
         .norm(),
         diameter_mm: (scan.sphere.diameter_mm - sphere.diameter_mm).abs(),
@@ -117,7 +126,7 @@ fn run(seeds: &[u64], error: [f64; 6], encoder_sigma_deg: f64) -> Vec<(Errors, E
             let chain = written_chain(&dir);
             let on = calibrated(&dir, true);
             let off = calibrated(&dir, false);
-            let k = on.refined.kinematics.as_ref().expect("θ0 estimated");
+            let k = theta0(&on);
             let which: Vec<bool> = k
                 .identifiability
                 .joints
@@ -247,7 +256,7 @@ fn no_kinematic_error_changes_nothing_beyond_its_uncertainty() {
     for seed in [4, 5] {
         let dir = simulate(&tmp.path().join(seed.to_string()), seed, [0.0; 6], 0.0);
         let (on, off) = (calibrated(&dir, true), calibrated(&dir, false));
-        let k = on.refined.kinematics.as_ref().expect("θ0 estimated");
+        let k = theta0(&on);
         for j in 0..6 {
             if let (Some(c), Some(sd)) = (k.theta0_correction_deg[j], k.theta0_correction_sd_deg[j])
             {
@@ -256,15 +265,11 @@ fn no_kinematic_error_changes_nothing_beyond_its_uncertainty() {
         }
         // X and the sphere move by less than their reported uncertainty allows.
         let (x_on, x_off) = (
-            on.refined.hand_eye.expect("X"),
-            off.refined.hand_eye.expect("X"),
+            on.calibration.refined.hand_eye.as_ref().expect("X"),
+            off.calibration.refined.hand_eye.as_ref().expect("X"),
         );
-        let (_, dt) = pose_difference(&x_on, &x_off);
-        let sd: f64 = off.refined.hand_eye_sd.expect("sd")[3..]
-            .iter()
-            .map(|s| s * s)
-            .sum::<f64>()
-            .sqrt();
+        let (_, dt) = pose_difference(&x_on.x, &x_off.x);
+        let sd: f64 = x_off.x_sd[3..].iter().map(|s| s * s).sum::<f64>().sqrt();
         assert!(dt < 4.0 * sd.max(1e-4), "X moved {dt} mm, sd {sd}");
         let (Some(Ok(a)), Some(Ok(b))) = (&on.scan, &off.scan) else {
             panic!("spheres")

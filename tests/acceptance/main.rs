@@ -1,5 +1,6 @@
 //! End-to-end acceptance tests: one binary, a module per topic.
 
+mod architecture;
 mod calibration;
 mod cli;
 mod configs;
@@ -8,6 +9,7 @@ mod faults;
 mod kinematics;
 mod pipeline;
 mod shared_data;
+mod stages;
 mod storage;
 
 use std::process::ExitCode;

@@ -54,3 +54,25 @@ pub fn tree(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>
     walk(dir, dir, &mut out);
     out
 }
+
+/// A session calibrated through the embedded nightly graph with the command line's overrides,
+/// as `robocal calibrate` does it; the failure names the stage.
+pub fn calibrate(
+    dir: &std::path::Path,
+    overrides: robocal::calibrate::Overrides,
+) -> Result<robocal::calibrate::Calibrated, robocal::exec::Failure> {
+    let session = robocal_core::session::Session::read(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let (_, plan) = robocal::calibrate::plan(None, &overrides).expect("the embedded graph plans");
+    robocal::calibrate::run(&plan, &session)
+}
+
+/// The JSON document `robocal calibrate --json` prints for a calibrated session.
+pub fn json(c: &robocal::calibrate::Calibrated) -> serde_json::Value {
+    robocal::report::json(
+        &c.calibration,
+        c.scan
+            .as_ref()
+            .map(|s| s.as_deref().map_err(String::as_str)),
+    )
+}

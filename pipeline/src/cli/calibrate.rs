@@ -1,14 +1,16 @@
-//! `robocal calibrate SESSION_DIR [--json]`: run the calibration stages on one session in their
-//! natural order and print the result (a short summary, or one JSON document on stdout).
-//! Exit 0 on success, 1 when the session cannot be calibrated (the reason on stderr).
+//! `robocal calibrate SESSION_DIR [--json]`: one session through the nightly graph (the embedded
+//! `configs/nightly.yaml`, or `--config`'s) and the result printed: a short summary, or one JSON
+//! document on stdout. Exit 0 on success, 1 when the session cannot be calibrated (the reason on
+//! stderr), 78 when the config is invalid.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use robocal_stages::calibrate::{Params, calibrate};
-use robocal_stages::geometry::rotvec;
-use robocal_stages::session::Session;
-use robocal_stages::solve::params::DistortionModel;
+use robocal_core::geometry::rotvec;
+use robocal_core::session::Session;
+use robocal_core::solve::params::DistortionModel;
+
+use crate::calibrate::{Overrides, plan, run as calibrate};
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum Model {
@@ -25,13 +27,28 @@ pub struct Args {
     /// Print one JSON document (keys and units as in truth.yaml).
     #[arg(long)]
     pub json: bool,
-    /// Distortion model.
-    #[arg(long, value_enum, default_value = "k1k2p1p2")]
-    pub distortion: Model,
+    /// Distortion model (default: the graph's, k1k2p1p2 in configs/nightly.yaml).
+    #[arg(long, value_enum)]
+    pub distortion: Option<Model>,
     /// Also estimate the robot's encoder offsets θ0 (joint-column sessions; those the views
     /// cannot identify are held and reported).
     #[arg(long)]
     pub kinematics: bool,
+    /// The pipeline configuration whose graph to run (default: configs/nightly.yaml as built
+    /// into robocal).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+}
+
+impl Model {
+    pub fn distortion(self) -> DistortionModel {
+        match self {
+            Model::None => DistortionModel::None,
+            Model::K1 => DistortionModel::K1,
+            Model::K1K2 => DistortionModel::K1K2,
+            Model::K1K2P1P2 => DistortionModel::K1K2P1P2,
+        }
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -42,29 +59,33 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
-    let model = match args.distortion {
-        Model::None => DistortionModel::None,
-        Model::K1 => DistortionModel::K1,
-        Model::K1K2 => DistortionModel::K1K2,
-        Model::K1K2P1P2 => DistortionModel::K1K2P1P2,
+    let overrides = Overrides {
+        distortion: args.distortion.map(Model::distortion),
+        kinematics: args.kinematics,
     };
-    let mut params = Params::default();
-    params.intrinsics.distortion = model;
-    params.joint_refine.distortion = model;
-    if args.kinematics {
-        params.joint_refine.kinematics = robocal_stages::joint_refine::KinematicsModel::Theta0;
-    }
-    let cal = match calibrate(&session, &params) {
+    let (_, plan) = match plan(args.config.as_deref(), &overrides) {
+        Ok(p) => p,
+        Err(d) => {
+            eprintln!("{d}");
+            return Ok(ExitCode::from(78));
+        }
+    };
+    let calibrated = match calibrate(&plan, &session) {
         Ok(c) => c,
-        Err(e) => {
-            eprintln!("{}: {e}", args.session.display());
+        Err(f) => {
+            eprintln!("{}: {}", args.session.display(), f.error);
             return Ok(ExitCode::from(1));
         }
     };
+    let cal = &calibrated.calibration;
+    let scan = calibrated
+        .scan
+        .as_ref()
+        .map(|s| s.as_deref().map_err(String::as_str));
     if args.json {
         println!(
             "{}",
-            serde_json::to_string_pretty(&crate::report::json(&cal))?
+            serde_json::to_string_pretty(&crate::report::json(cal, scan))?
         );
         return Ok(ExitCode::SUCCESS);
     }
@@ -104,7 +125,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "  reprojection RMS {:.4} px (circle noise {:.4} px)",
         r.rms_px, r.circle_sigma_px
     );
-    for (name, t) in [("X = T_H<-C", &r.hand_eye), ("Z = T_B<-W", &r.robot_world)] {
+    let xz = r.hand_eye.as_ref();
+    for (name, t) in [
+        ("X = T_H<-C", xz.map(|e| e.x)),
+        ("Z = T_B<-W", xz.map(|e| e.z)),
+    ] {
         if let Some(t) = t {
             let v = t.translation.vector;
             let rv = rotvec(&t.rotation);
@@ -135,23 +160,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             println!("    {}", j.reason.as_deref().unwrap_or("not identifiable"));
         }
     }
-    if let Some((n, dd)) = &r.plane {
+    if let Some(p) = &r.plane {
+        let n = p.plane.normal;
         println!(
             "  laser plane n [{:.6}, {:.6}, {:.6}], d {:.4} mm{}",
             n.x,
             n.y,
             n.z,
-            dd,
+            p.plane.d_mm,
             cal.plane_alone
                 .as_ref()
                 .map(|f| format!(", fit RMS {:.4} mm over {} points", f.fit_rms_mm, f.points))
                 .unwrap_or_default()
         );
     }
-    if let Some(Err(e)) = &cal.scan {
+    if let Some(Err(e)) = &scan {
         println!("  sphere   not measured: {e}");
     }
-    if let Some(Ok(scan)) = &cal.scan {
+    if let Some(Ok(scan)) = &scan {
         let s = &scan.sphere;
         println!(
             "  sphere   centre [{:.4}, {:.4}, {:.4}] mm, diameter {:.4} mm{}, PF {:.4} mm, RMS {:.4} mm ({} points)",

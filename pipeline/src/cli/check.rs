@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use robocal_stages::session::Session;
+use robocal_core::session::Session;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {

@@ -67,7 +67,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let out = a.out.display();
     println!("tables (hive-partitioned Parquet, docs/tables.md):");
     for t in crate::tables::TABLES {
-        println!("  {out}/{t}/date=YYYY-MM-DD/part-*.parquet");
+        println!("  {out}/{}/date=YYYY-MM-DD/part-*.parquet", t.name);
     }
     println!("the focal length and the sphere's size error, night by night:");
     println!(

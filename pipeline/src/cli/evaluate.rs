@@ -8,12 +8,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use robocal_core::session::Session;
+use robocal_core::session::truth::Truth;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
-use robocal_stages::calibrate::{Params, calibrate};
-use robocal_stages::session::Session;
-use robocal_stages::session::truth::Truth;
 
+use crate::calibrate::{Overrides, plan, run as calibrate};
 use crate::evaluate::{Score, score};
 
 #[derive(Debug, clap::Args)]
@@ -38,6 +38,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     let cell = Cell::preset(&a.preset)?;
     let tmp = tempfile::tempdir()?;
     let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
+    let (_, plan) = plan(None, &Overrides::default()).map_err(anyhow::Error::msg)?;
     let mut scores: Vec<Score> = Vec::new();
     for seed in a.first_seed..a.first_seed + a.seeds {
         let mut opts = Options::new(seed);
@@ -46,10 +47,11 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         let dir = write_session(&cell, &opts, &root)
             .with_context(|| format!("simulating seed {seed}"))?;
         let session = Session::read(&dir)?;
-        let cal =
-            calibrate(&session, &Params::default()).with_context(|| format!("seed {seed}"))?;
+        let cal = calibrate(&plan, &session)
+            .map_err(|f| anyhow::anyhow!("seed {seed}: {}: {}", f.stage, f.error))?;
         let truth = Truth::read(&dir.join("truth.yaml"))?;
-        let s = score(&cal, &truth).map_err(anyhow::Error::msg)?;
+        let scan = cal.scan.as_ref().and_then(|s| s.as_deref().ok());
+        let s = score(&cal.calibration, scan, &truth).map_err(anyhow::Error::msg)?;
         eprintln!(
             "seed {seed}: circle noise {:.4} px, stripe noise {:.4} px, scan noise {:.4} mm; {}",
             s.circle_noise_px,

@@ -28,8 +28,8 @@ pub enum Command {
     /// Simulate sessions (robocal-session/1 with truth.yaml): one from a preset, or a
     /// multi-night archive from a scenario.
     Simulate(simulate::Args),
-    /// Simulate the embedded demo archive (configs/scenarios/demo.yaml) if it is absent, then
-    /// check and calibrate every session in it.
+    /// Simulate the demo archive (configs/scenarios/demo.yaml) into ./demo if it is absent, run
+    /// the nightly pipeline over it into ./out, and say where the tables are.
     Demo(demo::Args),
     /// Calibrate one session: camera, X, Z, laser plane and the reference sphere.
     Calibrate(calibrate::Args),
@@ -47,7 +47,8 @@ pub enum Command {
     /// Analyse the tables for drift: baseline, steps, trends, tolerances; `drift` and `alerts`
     /// tables and plots (runs the `robocal-drift` binary).
     Drift(drift::Args),
-    /// Print the JSON Schema of pipeline configurations (for editor completion).
+    /// Print the JSON Schema of pipeline configurations (for editor completion), or the tables'
+    /// column reference.
     Schema(schema::Args),
 }
 

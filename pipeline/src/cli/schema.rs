@@ -1,5 +1,6 @@
 //! `robocal schema`: the JSON Schema of a pipeline configuration, generated from the config
-//! types and every registered stage kind's params, for editors (yaml-language-server).
+//! types and every registered stage kind's params, for editors (yaml-language-server); with
+//! `--tables`, the output tables' column reference (docs/tables.md holds it).
 
 use std::process::ExitCode;
 
@@ -12,6 +13,9 @@ pub struct Args {
     /// Write the schema to this file instead of standard output.
     #[arg(long)]
     pub out: Option<std::path::PathBuf>,
+    /// Print the tables' column reference (Markdown) instead.
+    #[arg(long)]
+    pub tables: bool,
 }
 
 /// The schema: the config's, with each node's `kind` limited to the registered kinds and its
@@ -44,7 +48,11 @@ pub fn schema() -> Value {
 }
 
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
-    let text = serde_json::to_string_pretty(&schema())? + "\n";
+    let text = if a.tables {
+        crate::tables::reference_markdown()
+    } else {
+        serde_json::to_string_pretty(&schema())? + "\n"
+    };
     match a.out {
         Some(p) => std::fs::write(&p, text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
         None => print!("{text}"),

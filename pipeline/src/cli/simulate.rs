@@ -4,10 +4,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
+use robocal_core::session::Timestamp;
 use robocal_datasets::preset::{Cell, PRESETS};
 use robocal_datasets::scenario::Scenario;
 use robocal_datasets::simulate::{Options, Variant, write_session};
-use robocal_stages::session::Timestamp;
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum VariantArg {

@@ -18,8 +18,8 @@
 
 use std::collections::BTreeMap;
 
-use robocal_stages::Diagnostic;
-use robocal_stages::session::yaml::Node;
+use robocal_core::Diagnostic;
+use robocal_core::session::yaml::Node;
 use robocal_stages::stage::PathStep;
 use schemars::JsonSchema;
 use serde::Deserialize;

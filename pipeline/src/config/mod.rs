@@ -25,9 +25,9 @@ pub mod yaml;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use robocal_stages::session::yaml::Node;
+use robocal_core::session::yaml::Node;
+use robocal_core::{Diagnostic, Diagnostics};
 use robocal_stages::stage::PathStep;
-use robocal_stages::{Diagnostic, Diagnostics};
 use schemars::JsonSchema;
 use serde::Deserialize;
 
@@ -76,30 +76,45 @@ pub struct NodeSpec {
     pub params: serde_json::Value,
 }
 
-/// The per-session tables and the node output each is written from (`node.port`). A table
-/// left out is not written; `failures` and `runs` are always written.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct Tables {
-    /// A `Calibration` output: one row per calibrated session.
-    pub calibrations: Option<String>,
-    /// A `Calibration` output: one row per session and pose.
-    pub poses: Option<String>,
-    /// A `Sphere` output: one row per session with a scan.
-    pub spheres: Option<String>,
-}
+/// The per-session tables and the node output each is written from (`node.port`), by table
+/// name ([`crate::tables::TABLES`]). A table left out is not written; `failures` and `runs` are
+/// always written. An unknown table is a config error that lists the known ones.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+pub struct Tables(pub BTreeMap<String, String>);
 
 impl Tables {
-    /// (table, source, the port type it needs).
-    pub fn entries(&self) -> Vec<(&'static str, &str, &'static str)> {
-        [
-            ("calibrations", &self.calibrations, "Calibration"),
-            ("poses", &self.poses, "Calibration"),
-            ("spheres", &self.spheres, "Sphere"),
-        ]
-        .into_iter()
-        .filter_map(|(t, s, ty)| s.as_deref().map(|s| (t, s, ty)))
-        .collect()
+    /// The node output of `table`, if the config writes it.
+    pub fn get(&self, table: &str) -> Option<&str> {
+        self.0.get(table).map(String::as_str)
+    }
+}
+
+/// The schema of `tables:`: one optional key per table a node output is written to.
+impl JsonSchema for Tables {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "Tables".into()
+    }
+
+    fn json_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let properties: serde_json::Map<String, serde_json::Value> = crate::tables::TABLES
+            .iter()
+            .filter_map(|t| match t.source {
+                crate::tables::Source::Node { ty, .. } => Some((
+                    t.name.to_string(),
+                    serde_json::json!({
+                        "description": format!("A `{ty}` output (`node.port`): {}.", t.row),
+                        "type": "string",
+                    }),
+                )),
+                crate::tables::Source::Runner => None,
+            })
+            .collect();
+        schemars::json_schema!({
+            "description": "Which node output each table is written from; a table left out is not written (`failures` and `runs` always are).",
+            "type": "object",
+            "properties": properties,
+            "additionalProperties": false,
+        })
     }
 }
 
@@ -180,7 +195,7 @@ pub fn load_text(
     env: &dyn Fn(&str) -> Option<String>,
 ) -> Result<Loaded, Diagnostics> {
     let mut diags = Vec::new();
-    let Some(mut root) = robocal_stages::session::yaml::parse_file(file, text, &mut diags) else {
+    let Some(mut root) = robocal_core::session::yaml::parse_file(file, text, &mut diags) else {
         return Err(Diagnostics(diags));
     };
     let mut problems = Vec::new();

@@ -1,7 +1,7 @@
 //! From the positioned YAML tree of the session reader to the JSON-like value serde reads,
 //! with environment variables interpolated, and back from a serde path to a line and column.
 
-use robocal_stages::session::yaml::{Node, Value as Yaml};
+use robocal_core::session::yaml::{Node, Value as Yaml};
 use robocal_stages::stage::PathStep;
 use serde_json::Value;
 
@@ -101,7 +101,7 @@ fn plain(text: &str) -> Value {
     if let Ok(i) = text.parse::<i64>() {
         return Value::from(i);
     }
-    if let Ok(x) = robocal_stages::session::parse_decimal(text)
+    if let Ok(x) = robocal_core::session::parse_decimal(text)
         && let Some(n) = serde_json::Number::from_f64(x)
     {
         return Value::Number(n);

@@ -15,18 +15,17 @@ pub mod state;
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
-use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 use std::time::{Instant, SystemTime};
 
 use rayon::prelude::*;
-use robocal_stages::flow::{Ctx, Inputs, Source as SessionSource, Value};
-use robocal_stages::session::{Session, Timestamp};
+use robocal_core::session::{Session, Timestamp};
 
 use crate::config::Loaded;
-use crate::dag::{Plan, Source};
+use crate::dag::Plan;
 use crate::error::{Error, Result};
-use crate::tables::{self, Failure, Provenance};
+use crate::exec::{self, Failure, execute};
+use crate::tables::{self, Provenance};
 use discover::{Found, Shard};
 use state::SessionState;
 
@@ -83,11 +82,13 @@ pub fn config_hash(loaded: &Loaded) -> String {
         "stages": c.stages.iter().map(|n| serde_json::json!({
             "id": n.id, "kind": n.kind, "inputs": n.inputs, "params": n.params,
         })).collect::<Vec<_>>(),
-        "tables": {
-            "calibrations": c.tables.calibrations,
-            "poses": c.tables.poses,
-            "spheres": c.tables.spheres,
-        },
+        // Every table a node writes, in the registry's order, null where not written: the
+        // hash of a config is the same whatever order its `tables:` lists them in.
+        "tables": crate::tables::TABLES
+            .iter()
+            .filter(|t| matches!(t.source, crate::tables::Source::Node { .. }))
+            .map(|t| (t.name.to_string(), serde_json::json!(c.tables.get(t.name))))
+            .collect::<serde_json::Map<_, _>>(),
     });
     blake3::hash(graph.to_string().as_bytes()).to_hex()[..16].to_string()
 }
@@ -324,7 +325,7 @@ fn session_id_of(f: &Found) -> String {
     let Ok(text) = std::fs::read_to_string(f.dir.join("session.yaml")) else {
         return dir_name();
     };
-    use robocal_stages::session::yaml::{Value as Yaml, parse};
+    use robocal_core::session::yaml::{Value as Yaml, parse};
     let id = match parse(&text) {
         Ok(Some(root)) => match root.value {
             Yaml::Map(entries) => entries
@@ -355,10 +356,11 @@ fn is_unchanged(ctx: &RunCtx<'_>, prev: Option<&SessionState>, input_hash: &str)
         })
 }
 
+/// One session: its files hashed (and skipped when unchanged), read, run through the graph,
+/// its tables written, then its state.
 fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
     let state_path = state::path(&ctx.out, &f.rel);
     let prev = state::read(&state_path);
-    let mut stage_seconds = Vec::new();
     let mut failures: Vec<Failure> = Vec::new();
     let (files, input_hash) = match state::hash_session(&f.dir, prev.as_ref()) {
         Ok(h) => h,
@@ -377,14 +379,13 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
     if failures.is_empty() && is_unchanged(ctx, prev.as_ref(), &input_hash) {
         return Done {
             outcome: Outcome::Skipped,
-            stage_seconds,
+            stage_seconds: Vec::new(),
         };
     }
     let provenance = Provenance {
         config_hash: &ctx.config_hash,
         input_hash: &input_hash,
     };
-    let mut tables_rows: BTreeMap<&'static str, Vec<Vec<tables::Cell>>> = BTreeMap::new();
     let session = if failures.is_empty() {
         match Session::read(&f.dir) {
             Ok(s) => Some(s),
@@ -400,35 +401,32 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
     } else {
         None
     };
+    let mut stage_seconds = Vec::new();
+    let mut rows: BTreeMap<&'static str, Vec<tables::Row>> = BTreeMap::new();
     if let Some(session) = &session {
-        let values = execute(ctx.plan, session, &mut failures, &mut stage_seconds);
-        let get = |table: &str| {
-            ctx.plan.table(table).and_then(|s| match s {
-                Source::Node { node, port } => values[node].get(port).cloned().flatten(),
-                Source::Session(_) => None,
-            })
+        let outcome = execute(ctx.plan, session);
+        failures.extend(outcome.failures.iter().cloned());
+        stage_seconds = outcome.seconds.clone();
+        let rctx = tables::RowCtx {
+            meta: &session.meta,
+            status: if failures.is_empty() { "ok" } else { "partial" },
+            provenance: &provenance,
         };
-        let status = if failures.is_empty() { "ok" } else { "partial" };
-        let meta = &session.meta;
-        if let Some(Value::Calibration(c)) = get("calibrations") {
-            tables_rows.insert(
-                "calibrations",
-                vec![tables::calibration_row(meta, &c, status, &provenance)],
-            );
-        }
-        if let Some(Value::Calibration(c)) = get("poses") {
-            tables_rows.insert("poses", tables::pose_rows(meta, &c));
-        }
-        if let Some(Value::Sphere(s)) = get("spheres") {
-            tables_rows.insert("spheres", vec![tables::sphere_row(meta, &s)]);
+        match node_rows(ctx.plan, &outcome, &rctx) {
+            Ok(r) => rows = r,
+            Err(e) => failures.push(Failure {
+                stage: "tables".into(),
+                error: e.to_string(),
+                file: None,
+            }),
         }
     }
     let meta = session.as_ref().map(|s| &s.meta);
     if !failures.is_empty() {
         let sid = meta.map_or(id, |m| m.session_id.as_str());
-        tables_rows.insert(
-            "failures",
-            tables::failure_rows(
+        rows.insert(
+            tables::failures::TABLE.name,
+            tables::failures::rows(
                 sid,
                 meta,
                 &f.dir.display().to_string(),
@@ -438,46 +436,17 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
         );
     }
     let date = meta.map_or_else(|| ctx.run_date.clone(), |m| m.recorded_at.utc_date());
-    let key = state::key(&f.rel);
-    let mut outputs = Vec::new();
-    let mut write_failed = None;
-    for table in ["calibrations", "poses", "spheres", "failures"] {
-        let Some(rows) = tables_rows.get(table).filter(|r| !r.is_empty()) else {
-            continue;
-        };
-        let rel = format!("{table}/date={date}/part-{key}.parquet");
-        let written = tables::columns(table)
-            .ok_or_else(|| Error::Invalid(format!("no table {table}")))
-            .and_then(|cols| tables::parquet::batch(cols, rows))
-            .and_then(|b| {
-                tables::parquet::write(
-                    &ctx.out.join(&rel),
-                    &ctx.out.join(tables::parquet::STAGING_DIR),
-                    &b,
-                    &[
-                        ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
-                        ("robocal.config_hash", ctx.config_hash.clone()),
-                        ("robocal.table", table.to_string()),
-                        ("robocal.session", f.rel.clone()),
-                    ],
-                )
-            });
-        match written {
-            Ok(()) => outputs.push(rel),
-            Err(e) => {
-                write_failed = Some(e.to_string());
-                break;
-            }
+    let outputs = match write_tables(ctx, f, &date, &rows) {
+        Ok(o) => o,
+        Err(e) => {
+            // The session's previous state stands (or none): the next run redoes it.
+            tracing::error!(session = %id, error = %e, "cannot write the session's tables");
+            return Done {
+                outcome: Outcome::Failed(failures.len() + 1),
+                stage_seconds,
+            };
         }
-    }
-    if let Some(e) = write_failed {
-        // The session's previous state stands (or none): the next run redoes it.
-        tracing::error!(session = %id, error = %e, "cannot write the session's tables");
-        return Done {
-            outcome: Outcome::Failed(failures.len() + 1),
-            stage_seconds,
-        };
-    }
+    };
     // Files of the previous run this one did not rewrite (a table no longer produced, or a
     // session whose date moved) go, so that a rerun replaces and never duplicates.
     if let Some(p) = &prev {
@@ -509,80 +478,54 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
     }
 }
 
-/// Runs the nodes in order; returns every node's outputs (`None` where it did not run).
-fn execute(
+/// The rows of every table the plan writes from a node output that the session produced.
+fn node_rows(
     plan: &Plan,
-    session: &Session,
-    failures: &mut Vec<Failure>,
-    seconds: &mut Vec<(String, f64)>,
-) -> Vec<Vec<Option<Value>>> {
-    let source = SessionSource::of(session).values();
-    let mut values: Vec<Vec<Option<Value>>> = vec![Vec::new(); plan.nodes.len()];
-    for &k in &plan.order {
-        let node = &plan.nodes[k];
-        let ctx = Ctx {
-            session,
-            readers: plan.readers(k),
-        };
-        let inputs: Vec<Option<&Value>> = node
-            .inputs
-            .iter()
-            .map(|s| match s {
-                Some(Source::Session(p)) => source.get(*p).and_then(Option::as_ref),
-                Some(Source::Node { node, port }) => {
-                    values[*node].get(*port).and_then(Option::as_ref)
-                }
-                None => None,
-            })
-            .collect();
-        let runnable = node
-            .info
-            .inputs
-            .iter()
-            .zip(&inputs)
-            .all(|(p, v)| p.optional || v.is_some());
-        // A node without its inputs does not run; after a failure nothing more runs, so
-        // that one cause gives one failures row, not one per stage that shares the input.
-        if !runnable || !failures.is_empty() {
-            values[k] = vec![None; node.info.outputs.len()];
-            continue;
+    outcome: &exec::Outcome,
+    rctx: &tables::RowCtx<'_>,
+) -> Result<BTreeMap<&'static str, Vec<tables::Row>>> {
+    let mut rows = BTreeMap::new();
+    for table in tables::TABLES {
+        if let (tables::Source::Node { rows: make, .. }, Some(v)) =
+            (table.source, outcome.table_value(plan, table.name))
+        {
+            rows.insert(table.name, make(rctx, v)?);
         }
-        let t0 = Instant::now();
-        let ins = Inputs {
-            kind: node.info.kind,
-            ports: node.info.inputs,
-            values: inputs,
-        };
-        let result = catch_unwind(AssertUnwindSafe(|| {
-            (node.info.run)(&ctx, &node.params, &ins)
-        }));
-        seconds.push((node.id.clone(), t0.elapsed().as_secs_f64()));
-        values[k] = match result {
-            Ok(Ok(outs)) => outs.into_iter().map(Some).collect(),
-            Ok(Err(e)) => {
-                failures.push(Failure {
-                    stage: node.id.clone(),
-                    error: e.to_string(),
-                    file: e.file().map(|p| p.display().to_string()),
-                });
-                vec![None; node.info.outputs.len()]
-            }
-            Err(panic) => {
-                let what = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_else(|| "unknown".into());
-                failures.push(Failure {
-                    stage: node.id.clone(),
-                    error: format!("internal error (a bug in robocal, please report it): {what}"),
-                    file: None,
-                });
-                vec![None; node.info.outputs.len()]
-            }
-        };
     }
-    values
+    Ok(rows)
+}
+
+/// Writes a session's rows, each table's to its file in the session's date partition;
+/// returns the files written (relative to the output root). Stops at the first that cannot
+/// be written.
+fn write_tables(
+    ctx: &RunCtx<'_>,
+    f: &Found,
+    date: &str,
+    rows: &BTreeMap<&'static str, Vec<tables::Row>>,
+) -> Result<Vec<String>> {
+    let key = state::key(&f.rel);
+    let mut outputs = Vec::new();
+    for table in tables::TABLES {
+        let Some(rows) = rows.get(table.name).filter(|r| !r.is_empty()) else {
+            continue;
+        };
+        let rel = format!("{}/date={date}/part-{key}.parquet", table.name);
+        let batch = table.batch(rows)?;
+        tables::parquet::write(
+            &ctx.out.join(&rel),
+            &ctx.out.join(tables::parquet::STAGING_DIR),
+            &batch,
+            &[
+                ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
+                ("robocal.config_hash", ctx.config_hash.clone()),
+                ("robocal.table", table.name.to_string()),
+                ("robocal.session", f.rel.clone()),
+            ],
+        )?;
+        outputs.push(rel);
+    }
+    Ok(outputs)
 }
 
 fn write_run(
@@ -592,42 +535,41 @@ fn write_run(
     started_at: SystemTime,
     shard: Option<Shard>,
 ) -> Result<()> {
-    use tables::Cell;
-    let n = |x: usize| Cell::I64(Some(i64::try_from(x).unwrap_or(i64::MAX)));
-    let st = |x: String| Cell::Str(Some(x));
-    let row = vec![
-        st(s.run_id.clone()),
-        Cell::Timestamp(Some(unix_micros(started_at))),
-        Cell::Timestamp(Some(unix_micros(SystemTime::now()))),
-        st(s.archive.display().to_string()),
-        st(s.out.display().to_string()),
-        st(loaded.file.display().to_string()),
-        st(ctx.config_hash.clone()),
-        st(env!("CARGO_PKG_VERSION").into()),
-        Cell::Str(shard.map(|s| s.to_string())),
-        n(s.seen),
-        n(s.processed),
-        n(s.skipped),
-        n(s.failed),
-        Cell::StageTimes(
-            s.stage_seconds
-                .iter()
-                .map(|(k, v)| (k.clone(), *v))
-                .collect(),
-        ),
-    ];
-    let batch = tables::parquet::batch(tables::RUNS, &[row])?;
+    use tables::{Cell, Row};
+    let mut row = Row::new();
+    row.str("run_id", &s.run_id)
+        .set("started_at", Cell::Timestamp(Some(unix_micros(started_at))))
+        .set(
+            "finished_at",
+            Cell::Timestamp(Some(unix_micros(SystemTime::now()))),
+        )
+        .str("archive", &s.archive.display().to_string())
+        .str("out", &s.out.display().to_string())
+        .str("config_file", &loaded.file.display().to_string())
+        .str("config_hash", &ctx.config_hash)
+        .str("robocal_version", env!("CARGO_PKG_VERSION"))
+        .set("shard", Cell::Str(shard.map(|s| s.to_string())))
+        .count("sessions_seen", s.seen)
+        .count("processed", s.processed)
+        .count("skipped", s.skipped)
+        .count("failed", s.failed)
+        .set(
+            "stage_seconds",
+            tables::runs::stage_seconds(s.stage_seconds.iter().map(|(k, v)| (k.clone(), *v))),
+        );
+    let table = &tables::runs::TABLE;
+    let batch = table.batch(&[row])?;
     tables::parquet::write(
         &ctx.out.join(format!(
-            "runs/date={}/part-{}.parquet",
-            ctx.run_date, s.run_id
+            "{}/date={}/part-{}.parquet",
+            table.name, ctx.run_date, s.run_id
         )),
         &ctx.out.join(tables::parquet::STAGING_DIR),
         &batch,
         &[
             ("robocal.version", env!("CARGO_PKG_VERSION").to_string()),
             ("robocal.config_hash", ctx.config_hash.clone()),
-            ("robocal.table", "runs".to_string()),
+            ("robocal.table", table.name.to_string()),
         ],
     )
 }

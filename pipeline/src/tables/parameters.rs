@@ -228,7 +228,7 @@ mod tests {
     fn every_column_parameter_is_a_column_of_its_table() {
         for p in PARAMETERS {
             if let Source::Column { table, column, sd } = p.source {
-                let cols = super::super::columns(table).expect("table");
+                let cols = super::super::find(table).expect("table").columns;
                 for c in [column, sd] {
                     assert!(
                         cols.iter().any(|x| x.name == c),

@@ -48,12 +48,34 @@ pub enum Cell {
     StageTimes(Vec<(String, f64)>),
 }
 
-/// A column: name, type, whether it may be null, and what it holds (for docs/tables.md).
+/// A column: name, type, whether it may be null, its unit and what it holds (docs/tables.md is
+/// checked against these).
 #[derive(Debug, Clone, Copy)]
 pub struct Column {
     pub name: &'static str,
     pub kind: Kind,
     pub nullable: bool,
+    /// `mm`, `rad`, `px`, `deg`, …; empty for a dimensionless number, a name or a flag.
+    pub unit: &'static str,
+    pub doc: &'static str,
+}
+
+impl Column {
+    pub const fn new(
+        name: &'static str,
+        kind: Kind,
+        nullable: bool,
+        unit: &'static str,
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            name,
+            kind,
+            nullable,
+            unit,
+            doc,
+        }
+    }
 }
 
 fn stage_fields() -> Fields {
@@ -308,36 +330,50 @@ mod tests {
             name: "x_mm",
             kind: Kind::F64,
             nullable: true,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "n",
             kind: Kind::I64,
             nullable: true,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "ok",
             kind: Kind::Bool,
             nullable: true,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "id",
             kind: Kind::Str,
             nullable: true,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "at",
             kind: Kind::Timestamp,
             nullable: true,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "notes",
             kind: Kind::StrList,
             nullable: false,
+            unit: "",
+            doc: "",
         },
         Column {
             name: "times",
             kind: Kind::StageTimes,
             nullable: false,
+            unit: "",
+            doc: "",
         },
     ];
 

@@ -79,7 +79,7 @@ fn polygon_centroid(
 pub fn correct_view(
     camera: &Camera,
     pose_cam_world: &Iso3,
-    view: &crate::extrinsics::ViewObs,
+    view: &crate::observation::ViewObs,
     corrected: &mut [Vector2<f64>],
 ) {
     for (k, out) in corrected.iter_mut().enumerate() {

@@ -7,7 +7,7 @@
 //!   start, so no rotation vector ever nears π (where axis–angle is singular), and the
 //!   covariance of `δr` is that of the rotation about the axes of the outer frame.
 
-use crate::solve::dual::{Real, v3};
+use crate::dual::{Real, v3};
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 
 use crate::camera::{Camera, Distortion, Intrinsics};
@@ -19,7 +19,17 @@ pub const CAMERA_LEN: usize = 8;
 pub const POSE_LEN: usize = 6;
 
 /// The distortion models `intrinsics` and `joint_refine` can estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, schemars::JsonSchema)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum DistortionModel {
     /// Pinhole, no distortion.

@@ -119,3 +119,56 @@ mod tests {
         assert!(ray_plane(&o, &Vector3::x(), &n, -10.0).is_none());
     }
 }
+
+/// The nearest rotation to a 3 × 3 matrix (polar decomposition by SVD, det = +1).
+// `svd(true, true)` always returns U and Vᵀ: the expects cannot fire.
+#[allow(clippy::expect_used)]
+pub fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u.expect("U"), svd.v_t.expect("Vᵀ"));
+    let d = (u * vt).determinant().signum();
+    u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt
+}
+
+/// The standard deviations of a rotation vector's components, from the covariance `cov` of a
+/// rotation perturbation δ about the left frame's axes (R' = exp(δ)·R), by the rotation
+/// vector's Jacobian (central differences).
+pub fn rotvec_sd(rotation: &UnitQuaternion<f64>, cov: &Matrix3<f64>) -> [f64; 3] {
+    let h = 1e-6;
+    let mut j = Matrix3::zeros();
+    for k in 0..3 {
+        let mut e = Vector3::zeros();
+        e[k] = h;
+        let plus = rotvec(&(UnitQuaternion::from_scaled_axis(e) * rotation));
+        let minus = rotvec(&(UnitQuaternion::from_scaled_axis(-e) * rotation));
+        j.set_column(k, &((plus - minus) / (2.0 * h)));
+    }
+    let c = j * cov * j.transpose();
+    std::array::from_fn(|k| c[(k, k)].max(0.0).sqrt())
+}
+
+/// A plane `n·p + d = 0` with `|n| = 1`, in the frame its user names (the laser plane is in the
+/// camera frame, with `d < 0` for a plane in front of the camera).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plane {
+    pub normal: Vector3<f64>,
+    pub d_mm: f64,
+}
+
+impl Plane {
+    /// Signed distance of `p` from the plane, mm (positive on the side the normal points to).
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.normal.dot(&p.coords) + self.d_mm
+    }
+
+    /// Where the ray `s·ray` (s > 0, from the origin, any length) meets the plane; `None` when
+    /// it runs parallel to it or meets it behind the origin.
+    pub fn intersect_ray(&self, ray: &Vector3<f64>) -> Option<Point3<f64>> {
+        let denom = self.normal.dot(ray);
+        if denom.abs() < 1e-12 {
+            return None;
+        }
+        let s = -self.d_mm / denom;
+        (s > 0.0).then(|| Point3::from(ray * s))
+    }
+}

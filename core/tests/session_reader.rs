@@ -4,9 +4,9 @@
 use std::fs;
 use std::path::{Path, PathBuf};
 
-use robocal_stages::Error;
-use robocal_stages::session::truth::Truth;
-use robocal_stages::session::{RobotColumns, RobotPose, Session};
+use robocal_core::Error;
+use robocal_core::session::truth::Truth;
+use robocal_core::session::{RobotColumns, RobotPose, Session};
 
 const SESSION_YAML: &str = "\
 format: robocal-session/1

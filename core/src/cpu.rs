@@ -12,28 +12,29 @@
 //! result is the same to the bit on either build, and each such loop's unit test holds the
 //! baseline build (the `…_body` function) to the dispatched one.
 
-/// Defines `fn $name(args) -> ret`, which runs `$body(args)` compiled for AVX2 when the CPU has
+/// Defines `fn $name(args) -> ret` (with the visibility given), which runs `$body(args)` compiled for AVX2 when the CPU has
 /// it and as built otherwise, and `fn $body(args) -> ret` from the block: the loop itself,
 /// `#[inline(always)]` so that each build inlines it, and called directly the baseline build
 /// (which the tests hold the dispatched one to). The signature is written once. Generic
 /// parameters take one trait bound each.
 ///
 /// ```text
-/// crate::cpu::avx2_dispatch! {
+/// robocal_core::avx2_dispatch! {
 ///     /// Doubles every value.
 ///     fn double(v: &[f32]) -> Vec<f32> as double_body {
 ///         v.iter().map(|x| 2.0 * x).collect()
 ///     }
 /// }
 /// ```
+#[macro_export]
 macro_rules! avx2_dispatch {
     (
         $(#[$meta:meta])*
-        fn $name:ident $(<$($g:ident: $bound:path),*>)? ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty
+        $vis:vis fn $name:ident $(<$($g:ident: $bound:path),*>)? ($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty
             as $body:ident $block:block
     ) => {
         $(#[$meta])*
-        fn $name $(<$($g: $bound),*>)? ($($arg: $ty),*) -> $ret {
+        $vis fn $name $(<$($g: $bound),*>)? ($($arg: $ty),*) -> $ret {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2")]
@@ -50,8 +51,6 @@ macro_rules! avx2_dispatch {
 
         #[doc = concat!("[`", stringify!($name), "`] itself, inlined into each instruction set's build; called directly, the baseline build.")]
         #[inline(always)]
-        fn $body $(<$($g: $bound),*>)? ($($arg: $ty),*) -> $ret $block
+        $vis fn $body $(<$($g: $bound),*>)? ($($arg: $ty),*) -> $ret $block
     };
 }
-
-pub(crate) use avx2_dispatch;

@@ -12,7 +12,7 @@
 
 use nalgebra::{Matrix2, Point3, Vector2, Vector3};
 
-use crate::solve::dual::Real;
+use crate::dual::Real;
 use crate::{Error, Result};
 
 /// Focal lengths and principal point, in pixels. No skew.
@@ -305,7 +305,7 @@ mod tests {
         // Value and all eleven derivatives against dual numbers through `project`, for the
         // paper's camera and a strongly distorted one, at points across the field of view:
         // to 1e-12 of each row's largest derivative (the same arithmetic in another order).
-        use crate::solve::dual::Dual;
+        use crate::dual::Dual;
         let [paper, strong] = paper_and_strong();
         for c in [paper, strong] {
             for p in [
@@ -344,7 +344,7 @@ mod tests {
         // `undistortion_jacobian` against the equation formed on dual numbers (the camera's
         // eight seeded, n held), for two cameras at pixels across the image: equal to the bit,
         // because `joint_refine`'s results are compared byte for byte across this change.
-        use crate::solve::dual::Dual;
+        use crate::dual::Dual;
         let [paper, strong] = paper_and_strong();
         for c in [paper, strong] {
             for (q, n) in [

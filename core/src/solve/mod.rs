@@ -1,12 +1,17 @@
-//! Numerical tools shared by the stages: the least-squares solver, homographies, and the
-//! parameter layouts the solvers use for cameras and rigid transforms.
+//! The solvers the stages share: Levenberg–Marquardt over residual blocks ([`lm`]),
+//! homographies, the parameter layouts of cameras and
+//! rigid transforms ([`params`]), one view's board pose ([`pose`]), the joint problem of
+//! camera, X, Z, laser plane and θ0 ([`joint`]), and the pose-space θ0 fit
+//! ([`kinematics_fit`]); and robust order statistics.
 
 use std::cell::Cell;
 
-pub mod dual;
 pub mod homography;
+pub mod joint;
+pub mod kinematics_fit;
 pub mod lm;
 pub mod params;
+pub mod pose;
 
 /// Robust sigma of residuals: 1.4826 × their median absolute value (the standard deviation,
 /// for Gaussian residuals, that outliers do not inflate); 0 for none.
@@ -306,9 +311,9 @@ pub(crate) fn same_bits(a: &[f64], b: &[f64]) -> bool {
     a.iter().zip(b).all(|(a, b)| a.to_bits() == b.to_bits())
 }
 
-/// A small deterministic generator for tests (xorshift64): the next value on each call.
-#[cfg(test)]
-pub(crate) fn xorshift(seed: u64) -> impl FnMut() -> u64 {
+/// A small deterministic generator (xorshift64): the next value on each call, the same on
+/// every machine. For tests and test data; not for anything a result depends on.
+pub fn xorshift(seed: u64) -> impl FnMut() -> u64 {
     let mut state = seed;
     move || {
         state ^= state << 13;

@@ -1,0 +1,203 @@
+//! Stage `sphere_fit`: the reference sphere from the scan's point cloud.
+//!
+//! 1. **Start.** The table is removed first: the plane that random triples of points find
+//!    holding the most points (when it holds a fifth of them or more). Then random samples of
+//!    4 nearby points (a seed and three points drawn among those within a sphere's diameter
+//!    of it) give algebraic spheres (`|p|² + D·p + E = 0`, linear); the one that
+//!    explains most points within a tolerance — and, with a certificate, has about its
+//!    diameter — wins. Both searches count on an even sample of a few thousand points.
+//! 2. **Geometric least squares** of the radial residuals `|p − c| − r` over the inliers,
+//!    with points beyond 3 robust sigmas dropped, repeated.
+//! 3. **Geometry cut.** Where the sheet meets the sphere at a grazing angle, or the camera
+//!    sees the surface at a grazing angle, the stripe's profile is stretched and skewed by the
+//!    curvature (its light falls off with the cosine of incidence across its width), and its
+//!    centre no longer marks the sheet's centre: such points are dropped, and the fit repeated.
+//! 4. **The encoders' noise** (when the calibration estimated it, and the frames have joint
+//!    readings): each frame's readings are off by their own small errors, which move all of
+//!    that frame's points together, by about 0.04 mm at 0.005° on the HP3. The plain fit takes
+//!    that for independent point noise: its diameter scatters by several hundredths of a mm and
+//!    its sds are several times too small. The last fit has each frame's six reading errors as
+//!    unknowns under that prior (eliminated frame by frame), and is trimmed again.
+//! 5. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
+//!    form error PF = range of the radial residuals (after each frame's correction, where 4
+//!    applies), RMS of the residuals; standard deviations of the centre and diameter from the
+//!    fit.
+
+use nalgebra::Point3;
+
+use crate::stage::{Ctx, Stage};
+use crate::vocab::scan::Sphere as Fit;
+use crate::vocab::{Calibration, PointCloud, Scan};
+use crate::{Error, Result};
+
+mod encoders;
+mod fit;
+mod uncertainty;
+pub use encoders::Encoders;
+pub use fit::{Seen, algebraic, fit};
+use uncertainty::with_calibration_uncertainty;
+
+/// Parameters of `sphere_fit`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+#[schemars(rename = "SphereFitParams")]
+pub struct Params {
+    /// Inlier tolerance of the start, mm.
+    pub start_tolerance_mm: f64,
+    /// Points beyond this many robust sigmas are dropped.
+    pub trim_sigmas: f64,
+    /// Random samples tried for the start.
+    pub samples: usize,
+    /// With a certificate, start spheres must be within this fraction of its diameter.
+    pub diameter_tolerance: f64,
+    /// Smallest angle between the laser sheet and the sphere's surface at a kept point, degrees.
+    pub min_sheet_angle_deg: f64,
+    /// Largest angle between the viewing ray and the surface normal at a kept point, degrees.
+    pub max_view_angle_deg: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        Self {
+            start_tolerance_mm: 0.2,
+            trim_sigmas: 3.0,
+            samples: 500,
+            diameter_tolerance: 0.1,
+            min_sheet_angle_deg: 45.0,
+            max_view_angle_deg: 80.0,
+        }
+    }
+}
+
+fn degenerate(reason: impl Into<String>) -> Error {
+    Error::Degenerate {
+        stage: SphereFit::KIND,
+        reason: reason.into(),
+    }
+}
+fn rms_of(res: &[f64]) -> f64 {
+    (res.iter().map(|r| r * r).sum::<f64>() / res.len() as f64).sqrt()
+}
+
+/// The fit of centre `c` and radius `r` with variances `var(j)` of (c, r) and the residuals
+/// of the `kept` points.
+fn figures(
+    c: Point3<f64>,
+    r: f64,
+    var: impl Fn(usize) -> f64,
+    res: &[f64],
+    certified_mm: Option<f64>,
+    kept: Vec<usize>,
+    points: usize,
+) -> Fit {
+    let pf =
+        res.iter().copied().fold(f64::MIN, f64::max) - res.iter().copied().fold(f64::MAX, f64::min);
+    let sd = |j: usize| var(j).max(0.0).sqrt();
+    let diameter = 2.0 * r;
+    Fit {
+        center_mm: c,
+        diameter_mm: diameter,
+        center_sd_mm: [sd(0), sd(1), sd(2)],
+        diameter_sd_mm: 2.0 * sd(3),
+        ps_mm: certified_mm.map(|d| diameter - d),
+        pf_mm: pf,
+        rms_mm: rms_of(res),
+        inliers: kept.len(),
+        kept,
+        points,
+    }
+}
+
+crate::inputs! {
+    /// Input of `sphere_fit`: the scan's points and, for the uncertainty it adds, the
+    /// calibration they were measured with.
+    pub struct Inputs<'a> {
+        pub points: &'a PointCloud,
+        pub calibration: Option<&'a Calibration>,
+    }
+}
+
+crate::outputs! {
+    /// Output of `sphere_fit`: the scan with its sphere.
+    pub struct Outputs {
+        pub sphere: Scan,
+    }
+}
+
+/// Stage `sphere_fit`.
+pub struct SphereFit;
+
+impl Stage for SphereFit {
+    const KIND: &'static str = "sphere_fit";
+    const SUMMARY: &'static str = "sphere by RANSAC and geometric least squares; PS, PF, RMS with uncertainty (the calibration's own included when given)";
+    type Params = Params;
+    type Inputs<'a> = Inputs<'a>;
+    type Outputs = Outputs;
+
+    fn run(ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        let certified_mm = ctx.session.meta.reference.as_ref().map(|r| r.diameter_mm);
+        Ok(Outputs {
+            sphere: scan(i.points, i.calibration, certified_mm, params)?,
+        })
+    }
+}
+
+/// The sphere of a scan's point cloud; with the calibration, its uncertainty includes the
+/// calibration's own.
+pub fn scan(
+    cloud: &PointCloud,
+    calibration: Option<&Calibration>,
+    certified_mm: Option<f64>,
+    params: &Params,
+) -> Result<Scan> {
+    let all: Vec<Point3<f64>> = cloud
+        .points
+        .iter()
+        .flat_map(|p| p.base_mm.iter().copied())
+        .collect();
+    let seen: Vec<Seen> = cloud
+        .points
+        .iter()
+        .flat_map(|f| {
+            std::iter::repeat_n(
+                Seen {
+                    camera_mm: f.camera_base_mm,
+                    sheet_normal: f.sheet_normal_base,
+                },
+                f.base_mm.len(),
+            )
+        })
+        .collect();
+    // The encoders' noise, as the calibration estimated it, moves each frame's points
+    // together; with the frames' joint axes the fit models it.
+    let sigma_deg = calibration
+        .and_then(|c| c.refined.kinematics.as_ref())
+        .and_then(|k| k.encoder_sigma_deg)
+        .filter(|s| *s > 0.0);
+    let axes: Option<Vec<_>> = cloud.points.iter().map(|f| f.joint_axes).collect();
+    let frame_of: Vec<usize> = cloud
+        .points
+        .iter()
+        .enumerate()
+        .flat_map(|(k, f)| std::iter::repeat_n(k, f.base_mm.len()))
+        .collect();
+    let encoders = match (sigma_deg, &axes) {
+        (Some(sigma_deg), Some(axes)) => Some(Encoders {
+            sigma_deg,
+            frame_of: &frame_of,
+            axes,
+        }),
+        _ => None,
+    };
+    let sphere = fit(&all, Some(&seen), certified_mm, params, encoders.as_ref())?;
+    let scan = Scan {
+        frames: cloud.frames,
+        frames_without_stripe: cloud.frames_without_stripe.clone(),
+        points: cloud.points.clone(),
+        sphere,
+    };
+    Ok(match calibration {
+        Some(c) => with_calibration_uncertainty(scan, &c.refined),
+        None => scan,
+    })
+}
