@@ -13,6 +13,9 @@
 //! - [`render`]: board, stripe and scan images.
 //! - [`simulate`]: one session, written to disk atomically with its truth.
 //! - [`scenario`]: multi-night archives with drift, from YAML under `configs/scenarios/`.
+//! - [`variation`]: what real cells vary in (light-on-dark boards, dim ambient light, a stripe
+//!   running off the board, JPEG, blur, noise, sizes, occlusion, steep views), applied to a
+//!   preset.
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
@@ -22,6 +25,7 @@ pub mod rng;
 pub mod scenario;
 pub mod scene;
 pub mod simulate;
+pub mod variation;
 
 use std::path::PathBuf;
 

@@ -45,6 +45,37 @@ pub struct Look {
     pub ambient_factor: f64,
     /// Speckle: relative standard deviation of the laser's intensity, per pixel.
     pub speckle: f64,
+    /// The ambient light's gradient in stripe and scan images, where it differs from the board
+    /// image's (the room's lights changed between the two shots); `None`: the same.
+    pub stripe_gradient: Option<[f64; 2]>,
+    /// Natural vignetting: the irradiance falls off with the fourth power of the cosine of the
+    /// field angle, on the ambient light and the laser's alike.
+    pub vignetting: bool,
+    /// A second, weaker laser sheet: a ghost of the projector's optics (a reflection in its
+    /// window), parallel to the laser plane.
+    pub ghost: Option<Ghost>,
+}
+
+/// A ghost of the laser sheet: parallel to it, `offset_mm` along its normal, with `gain` of its
+/// irradiance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ghost {
+    pub offset_mm: f64,
+    pub gain: f64,
+}
+
+/// What stands around the board besides the table it lies on.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Surroundings {
+    /// How far the table lies behind the board's face (mm along world +z): the board is a plate
+    /// this thick, and light that runs past its edge falls on the table at another depth, with
+    /// the plate's shadow beside it. 0: the table is the board's plane.
+    pub table_depth_mm: f64,
+    /// A ball on a stand in front of the board: its centre (world frame, mm; z < 0 is toward the
+    /// camera) and radius. It hides part of the board in some views and catches the laser.
+    pub occluder: Option<(Vector3<f64>, f64)>,
+    /// The reference sphere stands in the calibration views too (it is always in the scan).
+    pub sphere_in_view: bool,
 }
 
 /// A measuring cell, as it truly is.
@@ -70,7 +101,10 @@ pub struct Cell {
     pub sphere_world_xy_mm: [f64; 2],
     /// Distance from the camera to the board's centre in calibration poses, mm.
     pub view_distance_mm: f64,
+    /// The range of the calibration views' angle off the board's normal, degrees.
+    pub view_tilt_deg: [f64; 2],
     pub look: Look,
+    pub surroundings: Surroundings,
 }
 
 impl Cell {
@@ -129,6 +163,7 @@ impl Cell {
                 },
                 sphere_world_xy_mm: [120.0, -10.0],
                 view_distance_mm: 103.0,
+                view_tilt_deg: [15.0, 35.0],
                 look: Look {
                     board_level: 215.0,
                     light_albedo: 0.95,
@@ -141,7 +176,11 @@ impl Cell {
                     laser_level: 190.0,
                     ambient_factor: 0.3,
                     speckle: 0.12,
+                    stripe_gradient: None,
+                    vignetting: false,
+                    ghost: None,
                 },
+                surroundings: Surroundings::default(),
             }),
             "wide" => Ok(Self {
                 preset: name.into(),
@@ -190,6 +229,7 @@ impl Cell {
                 },
                 sphere_world_xy_mm: [-60.0, 60.0],
                 view_distance_mm: 400.0,
+                view_tilt_deg: [15.0, 35.0],
                 look: Look {
                     board_level: 200.0,
                     light_albedo: 0.9,
@@ -202,7 +242,11 @@ impl Cell {
                     laser_level: 170.0,
                     ambient_factor: 0.2,
                     speckle: 0.15,
+                    stripe_gradient: None,
+                    vignetting: false,
+                    ghost: None,
                 },
+                surroundings: Surroundings::default(),
             }),
             other => Err(Error::Preset(format!(
                 "unknown preset `{other}`; known presets: {}",
@@ -216,8 +260,24 @@ impl Cell {
         Vector3::new(
             self.sphere_world_xy_mm[0],
             self.sphere_world_xy_mm[1],
-            -radius_mm,
+            self.surroundings.table_depth_mm - radius_mm,
         )
+    }
+
+    /// The same optics on a sensor `scale` times finer per side (focal lengths, principal
+    /// point and defocus blur scaled with it): larger (or smaller) images of the same scene.
+    pub fn scaled(&self, scale: f64) -> Self {
+        let mut cell = self.clone();
+        cell.width = (f64::from(cell.width) * scale).round() as u32;
+        cell.height = (f64::from(cell.height) * scale).round() as u32;
+        let k = &mut cell.camera.intrinsics;
+        k.fu *= scale;
+        k.fv *= scale;
+        // Pixel centres at integers: the image's corner (−0.5, −0.5) stays the corner.
+        k.u0 = (k.u0 + 0.5) * scale - 0.5;
+        k.v0 = (k.v0 + 0.5) * scale - 0.5;
+        cell.look.blur_sigma_px *= scale;
+        cell
     }
 }
 

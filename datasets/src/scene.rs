@@ -1,7 +1,8 @@
 //! Where the camera goes: calibration views of the board and a scan sweep across the sphere,
 //! and the robot joint readings that put it there (numerical inverse kinematics).
 //!
-//! Calibration views look at the board from 15–35° off its normal, at azimuths spread round
+//! Calibration views look at the board from the cell's tilt range off its normal (15–35° for
+//! the presets), at azimuths spread round
 //! the circle and with different rotations about the optical axis, so that the relative
 //! rotations between poses have well-spread axes (what AX = ZB needs). Every view keeps the
 //! whole board in the image and the laser stripe across the board.
@@ -118,8 +119,21 @@ pub fn sheet_incidence_deg(cell: &Cell, pose_cam_world: &Iso3) -> f64 {
     c.acos().to_degrees()
 }
 
-/// `n` calibration views T_C←W of the board.
-pub fn calibration_views(cell: &Cell, n: usize, rng: &mut Rng) -> Result<Vec<Iso3>> {
+/// Whether the laser's projector stands on the board's front (the camera's side) in a view,
+/// so that the sheet lights the face the camera sees.
+pub fn projector_in_front(cell: &Cell, pose_cam_world: &Iso3) -> bool {
+    let projector_c = crate::render::projector_position(cell);
+    let projector_w = pose_cam_world.inverse() * Point3::from(projector_c);
+    projector_w.z < 0.0
+}
+
+/// `n` calibration views T_C←W of the board, each one the robot reaches (`reachable`).
+pub fn calibration_views(
+    cell: &Cell,
+    n: usize,
+    rng: &mut Rng,
+    reachable: &dyn Fn(&Iso3) -> bool,
+) -> Result<Vec<Iso3>> {
     let t = &cell.target;
     let centre = Vector3::new(
         f64::from(t.cols - 1) * t.pitch_mm / 2.0,
@@ -133,14 +147,15 @@ pub fn calibration_views(cell: &Cell, n: usize, rng: &mut Rng) -> Result<Vec<Iso
         let mut found = None;
         for attempt in 0..1000 {
             // First within this view's share of the tilt range and near its golden-angle
-            // azimuth; if that finds nothing, anywhere in 15–35° and all round.
+            // azimuth; if that finds nothing, anywhere in the range and all round.
             let spread = attempt >= 300;
             let tilt_frac = if spread {
                 rng.uniform()
             } else {
                 (i as f64 + rng.uniform()) / n as f64
             };
-            let tilt = (15.0 + 20.0 * tilt_frac).to_radians();
+            let [t0, t1] = cell.view_tilt_deg;
+            let tilt = (t0 + (t1 - t0) * tilt_frac).to_radians();
             let azimuth = if spread {
                 rng.range(0.0, std::f64::consts::TAU)
             } else {
@@ -165,6 +180,8 @@ pub fn calibration_views(cell: &Cell, n: usize, rng: &mut Rng) -> Result<Vec<Iso
             if board_in_view(cell, &pose, 8.0)
                 && stripe_length_on_grid(cell, &pose) >= min_stripe
                 && sheet_incidence_deg(cell, &pose) >= MIN_SHEET_ANGLE_DEG
+                && projector_in_front(cell, &pose)
+                && reachable(&pose)
             {
                 found = Some(pose);
                 break;

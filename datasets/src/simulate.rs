@@ -5,6 +5,7 @@ use std::fs;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ImageBuffer, Luma};
 use nalgebra::{Point3, Vector3};
@@ -33,6 +34,24 @@ pub enum Variant {
     Bench,
 }
 
+/// How the images are written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImageFormat {
+    /// Lossless PNG (8 or 16 bits).
+    Png,
+    /// JPEG at this quality (1–100; 8 bits), as a camera that compresses writes it.
+    Jpeg { quality: u8 },
+}
+
+impl ImageFormat {
+    fn extension(self) -> &'static str {
+        match self {
+            ImageFormat::Png => "png",
+            ImageFormat::Jpeg { .. } => "jpg",
+        }
+    }
+}
+
 /// Everything that varies between simulated sessions of one cell.
 #[derive(Debug, Clone)]
 pub struct Options {
@@ -50,6 +69,7 @@ pub struct Options {
     pub theta0_error_deg: [f64; 6],
     /// 8 or 16.
     pub bits: u8,
+    pub image_format: ImageFormat,
     pub variant: Variant,
     pub recorded_at: Timestamp,
     pub station: String,
@@ -70,6 +90,7 @@ impl Options {
             encoder_sigma_deg: 0.0,
             theta0_error_deg: [0.0; 6],
             bits: 8,
+            image_format: ImageFormat::Png,
             variant: Variant::Joints,
             recorded_at: Timestamp::from_unix(1_796_090_400), // 2026-12-01T02:00:00Z
             station: "cell-1".into(),
@@ -110,7 +131,8 @@ pub struct Plan {
     pub scan_views: Vec<Iso3>,
     pub pose_rows: Vec<PoseRow>,
     pub scan_rows: Vec<ScanRow>,
-    /// True sphere centre in the world frame, and radius.
+    /// True sphere centre in the world frame, and radius (with a scan, or where the sphere
+    /// stands in the calibration views).
     pub sphere_world: Option<(Vector3<f64>, f64)>,
 }
 
@@ -122,11 +144,27 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
             opts.bits
         )));
     }
+    if let ImageFormat::Jpeg { quality } = opts.image_format
+        && (opts.bits != 8 || !(1..=100).contains(&quality))
+    {
+        return Err(Error::Preset(format!(
+            "JPEG images are 8-bit, at a quality of 1 to 100 (asked: {} bits, quality {quality})",
+            opts.bits
+        )));
+    }
     let mut rng = Rng::new(opts.seed, 0);
-    let views = scene::calibration_views(cell, opts.poses, &mut rng)?;
     let robot = opts.variant != Variant::Bench;
-    let scan = robot && opts.stripe && opts.scan_frames > 0;
     let chain_true = cell.chain.with_theta0_offsets(&opts.theta0_error_deg);
+    // A view the robot cannot reach is not a view a cell records.
+    let reachable = |pose_cam_world: &Iso3| {
+        !robot || {
+            let pose_base_flange =
+                cell.robot_world * pose_cam_world.inverse() * cell.hand_eye.inverse();
+            scene::joints_for(&chain_true, &pose_base_flange, None).is_ok()
+        }
+    };
+    let views = scene::calibration_views(cell, opts.poses, &mut rng, &reachable)?;
+    let scan = robot && opts.stripe && opts.scan_frames > 0;
     let x = &cell.hand_eye;
     let z = &cell.robot_world;
     let mut enc_rng = Rng::new(opts.seed, 1);
@@ -157,12 +195,13 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
             _ => RobotPose::Joints(written),
         }))
     };
+    let ext = opts.image_format.extension();
     let mut pose_rows = Vec::with_capacity(views.len());
     for (i, v) in views.iter().enumerate() {
         pose_rows.push(PoseRow {
             robot: robot_state(v)?,
-            board_image: format!("board/pose_{i:03}.png"),
-            stripe_image: opts.stripe.then(|| format!("stripe/pose_{i:03}.png")),
+            board_image: format!("board/pose_{i:03}.{ext}"),
+            stripe_image: opts.stripe.then(|| format!("stripe/pose_{i:03}.{ext}")),
         });
     }
     let mut scan_rows = Vec::with_capacity(scan_views.len());
@@ -170,7 +209,7 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
         if let Some(r) = robot_state(v)? {
             scan_rows.push(ScanRow {
                 robot: r,
-                image: format!("scan/frame_{k:04}.png"),
+                image: format!("scan/frame_{k:04}.{ext}"),
             });
         }
     }
@@ -211,7 +250,8 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
         scan_views,
         pose_rows,
         scan_rows,
-        sphere_world: scan.then_some((sphere_centre_w, radius)),
+        sphere_world: (scan || cell.surroundings.sphere_in_view)
+            .then_some((sphere_centre_w, radius)),
     })
 }
 
@@ -238,15 +278,20 @@ fn render_into(cell: &Cell, opts: &Options, plan: &Plan, dir: &Path) -> Result<(
     for sub in ["board", "stripe", "scan"] {
         fs::create_dir_all(dir.join(sub)).map_err(io(dir))?;
     }
+    // The reference sphere in the calibration views, where it stands in them.
+    let balls: Vec<render::Ball> = match plan.sphere_world {
+        Some((c, r)) if cell.surroundings.sphere_in_view => vec![(c, r, cell.look.sphere_albedo)],
+        _ => Vec::new(),
+    };
     shots
         .par_iter()
         .enumerate()
         .try_for_each(|(k, (shot, rel))| -> Result<()> {
             let mut rng = Rng::new(opts.seed, 1000 + k as u64);
             let frame = match shot {
-                Shot::Board(pose) => render::board_image(cell, &lut, pose),
+                Shot::Board(pose) => render::board_image(cell, &lut, pose, &balls),
                 Shot::Stripe(pose) => {
-                    let (mut total, laser) = render::stripe_image(cell, &lut, pose);
+                    let (mut total, laser) = render::stripe_image(cell, &lut, pose, &balls);
                     render::add_speckle(&mut total, &laser, cell.look.speckle, &mut rng);
                     total
                 }
@@ -258,13 +303,7 @@ fn render_into(cell: &Cell, opts: &Options, plan: &Plan, dir: &Path) -> Result<(
                 }
             };
             let frame = render::blur(&frame, cell.look.blur_sigma_px);
-            write_png(
-                &dir.join(rel),
-                &frame,
-                opts.pixel_sigma,
-                opts.bits,
-                &mut rng,
-            )
+            write_image(&dir.join(rel), &frame, opts, &mut rng)
         })?;
     let files = [
         ("session.yaml", session_yaml(&plan.meta)),
@@ -281,16 +320,24 @@ fn render_into(cell: &Cell, opts: &Options, plan: &Plan, dir: &Path) -> Result<(
     Ok(())
 }
 
-fn write_png(path: &Path, frame: &Frame, sigma: f64, bits: u8, rng: &mut Rng) -> Result<()> {
-    let px = render::quantise(frame, sigma, bits, rng);
+fn write_image(path: &Path, frame: &Frame, opts: &Options, rng: &mut Rng) -> Result<()> {
+    let bits = opts.bits;
+    let px = render::quantise(frame, opts.pixel_sigma, bits, rng);
     let (w, h) = (frame.width as u32, frame.height as u32);
     let file = fs::File::create(path).map_err(io(path))?;
-    let enc =
-        PngEncoder::new_with_quality(BufWriter::new(file), CompressionType::Fast, FilterType::Sub);
     let img_err = |source| Error::Image {
         path: path.to_path_buf(),
         source,
     };
+    if let ImageFormat::Jpeg { quality } = opts.image_format {
+        let bytes: Vec<u8> = px.into_iter().map(|x| x.min(255) as u8).collect();
+        let img: ImageBuffer<Luma<u8>, Vec<u8>> = ImageBuffer::from_raw(w, h, bytes)
+            .ok_or_else(|| Error::Preset("image buffer size".into()))?;
+        let enc = JpegEncoder::new_with_quality(BufWriter::new(file), quality);
+        return img.write_with_encoder(enc).map_err(img_err);
+    }
+    let enc =
+        PngEncoder::new_with_quality(BufWriter::new(file), CompressionType::Fast, FilterType::Sub);
     if bits == 16 {
         let img: ImageBuffer<Luma<u16>, Vec<u16>> = ImageBuffer::from_raw(w, h, px)
             .ok_or_else(|| Error::Preset("image buffer size".into()))?;

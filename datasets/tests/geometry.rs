@@ -91,7 +91,7 @@ fn rendered_centroid(cell: &Cell, frame: &Frame, pose: &Iso3, r: u32, c: u32) ->
 }
 
 fn views(cell: &Cell, n: usize, seed: u64) -> Vec<Iso3> {
-    scene::calibration_views(cell, n, &mut Rng::new(seed, 0)).expect("views")
+    scene::calibration_views(cell, n, &mut Rng::new(seed, 0), &|_| true).expect("views")
 }
 
 fn clean(cell: &Cell) -> Cell {
@@ -105,7 +105,7 @@ fn blob_centroids_match_the_exact_area_centroid() {
     for cell in cells().iter().map(clean) {
         let lut = RayLut::new(&cell.camera, cell.width, cell.height).expect("lut");
         for (i, pose) in views(&cell, 3, 11).iter().enumerate() {
-            let frame = render::board_image(&cell, &lut, pose);
+            let frame = render::board_image(&cell, &lut, pose, &[]);
             // Defocus blur with a symmetric kernel must not move centroids either.
             let blurred = render::blur(&frame, cell.look.blur_sigma_px);
             let mut worst: f64 = 0.0;
@@ -226,7 +226,7 @@ fn stripe_pixels_triangulate_onto_the_board_plane() {
     for cell in cells() {
         let lut = RayLut::new(&cell.camera, cell.width, cell.height).expect("lut");
         for (i, pose) in views(&cell, 3, 5).iter().enumerate() {
-            let (_, laser) = render::stripe_image(&cell, &lut, pose);
+            let (_, laser) = render::stripe_image(&cell, &lut, pose, &[]);
             let normal_c = pose.rotation * Vector3::z();
             let d_c = -normal_c.dot(&pose.translation.vector);
             let (mut worst, mut used): (f64, usize) = (0.0, 0);

@@ -4,3 +4,4 @@
 
 mod geometry;
 mod sessions;
+mod variations;

@@ -8,6 +8,7 @@ use robocal_core::session::Timestamp;
 use robocal_datasets::preset::{Cell, PRESETS};
 use robocal_datasets::scenario::Scenario;
 use robocal_datasets::simulate::{Options, Variant, write_session};
+use robocal_datasets::variation::{Variation, apply_all};
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum VariantArg {
@@ -62,6 +63,11 @@ pub struct Args {
     pub station: String,
     #[arg(long, default_value = "ls-01")]
     pub sensor: String,
+    /// Variations of the preset, comma-separated (light-on-dark, dim-ambient, off-board,
+    /// sphere-in-view, ghost, 16-bit, jpeg, blur, noise-4x, small, large, occluder,
+    /// steep-tilt; docs/simulator.md says what each does).
+    #[arg(long, value_delimiter = ',')]
+    pub variation: Vec<String>,
 }
 
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
@@ -82,7 +88,7 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             PRESETS.join(", ")
         );
     };
-    let cell = Cell::preset(preset)?;
+    let mut cell = Cell::preset(preset)?;
     let mut opts = Options::new(a.seed);
     opts.poses = a.poses;
     opts.scan_frames = a.scan_frames;
@@ -110,6 +116,12 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     opts.station = a.station;
     opts.sensor = a.sensor;
+    let variations = a
+        .variation
+        .iter()
+        .map(|v| Variation::parse(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    apply_all(&variations, &mut cell, &mut opts);
     let dir = write_session(&cell, &opts, &a.out)?;
     println!("{}", dir.display());
     Ok(ExitCode::SUCCESS)
