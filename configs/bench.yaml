@@ -10,7 +10,7 @@ stages:
   - {id: board, kind: decode, inputs: {path: session.board_images}}
   - {id: laser, kind: decode, inputs: {path: session.stripe_images}}
   - {id: detect, kind: circles, inputs: {image: board.image}}
-  - {id: stripes, kind: stripe, inputs: {stripe: laser.image, board: board.image}}
+  - {id: stripes, kind: stripe, inputs: {stripe: laser.image, board: board.image, views: detect.views}}
   - {id: intrinsics, kind: intrinsics, inputs: {views: detect.views}}
   - {id: extrinsics, kind: extrinsics, inputs: {camera: intrinsics.camera, views: detect.views}}
   - id: plane

@@ -18,9 +18,10 @@ stages:
     kind: circles
     inputs: {image: board.image}
     params: {threshold: 0.2, min_area_px: 12}
+  # Board stripes: only the light inside each pose's board outline (from its circles).
   - id: stripes
     kind: stripe
-    inputs: {stripe: laser.image, board: board.image}
+    inputs: {stripe: laser.image, board: board.image, views: detect.views}
 
   - id: intrinsics
     kind: intrinsics

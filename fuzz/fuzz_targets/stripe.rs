@@ -16,6 +16,6 @@ fuzz_target!(|data: &[u8]| {
     for (k, v) in board.data.iter_mut().enumerate() {
         *v = f32::from(rest[(k * 7 + 3) % rest.len()]);
     }
-    let _ = robocal_stages::stripe::extract_on_board(&stripe, &board, &params);
+    let _ = robocal_stages::stripe::extract_on_board(&stripe, &board, None, &params);
     let _ = robocal_stages::stripe::extract_scan(&stripe, rest[0] & 1 == 0, &params);
 });

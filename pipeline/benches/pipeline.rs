@@ -192,7 +192,7 @@ fn stages(c: &mut Criterion) {
     g.bench_function("stripe_board", |b| {
         b.iter(|| {
             for (s, bd) in p.stripe.iter().zip(&p.board) {
-                std::hint::black_box(stripe::extract_on_board(s, bd, &params.stripe).ok());
+                std::hint::black_box(stripe::extract_on_board(s, bd, None, &params.stripe).ok());
             }
         })
     });
@@ -215,12 +215,14 @@ fn stages(c: &mut Criterion) {
         b.iter(|| extrinsics::own_poses(&p.camera, &p.views.views).expect("extrinsics"))
     });
     let stripes_for_views = p.stripes.for_views(&p.views.views);
+    let view_ids: Vec<usize> = p.views.views.iter().map(|v| v.pose).collect();
     g.bench_function("laser_plane", |b| {
         b.iter(|| {
             laser_plane::fit(
                 &p.camera.camera,
                 &p.own.0,
                 &stripes_for_views,
+                &view_ids,
                 &params.laser_plane,
             )
             .expect("plane")
@@ -392,16 +394,7 @@ fn archive(c: &mut Criterion) {
 /// `paper` at `scale` times the pixels per side (focal length, principal point, blur scaled
 /// with it: the same optics on a finer sensor).
 fn scaled_cell(scale: f64) -> Cell {
-    let mut cell = paper();
-    cell.width = (f64::from(cell.width) * scale).round() as u32;
-    cell.height = (f64::from(cell.height) * scale).round() as u32;
-    let k = &mut cell.camera.intrinsics;
-    k.fu *= scale;
-    k.fv *= scale;
-    k.u0 = (k.u0 + 0.5) * scale - 0.5;
-    k.v0 = (k.v0 + 0.5) * scale - 0.5;
-    cell.look.blur_sigma_px *= scale;
-    cell
+    paper().scaled(scale)
 }
 
 /// The sessions are simulated inside each benchmark's closure, which criterion calls only for

@@ -122,7 +122,7 @@ pub fn points(
                 f.joint_axes = robot.joint_axes(frame, correction.as_ref());
                 cloud.points.push(f);
             }
-            Err(e) => cloud.frames_without_stripe.push((frame, e.clone())),
+            Err(e) => cloud.frames_without_stripe.push((frame, e.reason.clone())),
         }
     }
     Ok(cloud)

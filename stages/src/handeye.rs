@@ -13,6 +13,12 @@
 //! Degenerate motion is refused with the reason: fewer than 3 poses, too little rotation
 //! between them, or all relative rotation axes parallel (the translation of X along that axis
 //! is then undetermined).
+//!
+//! A pose whose robot pose disagrees with its view — a board image of another pose, a robot
+//! pose written wrong — is left out with its reason ([`agreeing`]): the linear X and Z of the
+//! agreeing poses put its board further from where its image sees it than `max_view_ratio`
+//! (10) times theirs. When no strict majority agrees, the robot and the images disagree as a
+//! whole and the stage fails naming each.
 
 use nalgebra::{DMatrix, DVector, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 use robocal_core::camera::Camera;
@@ -23,7 +29,8 @@ use robocal_core::solve::homography::null_vector;
 use robocal_core::solve::joint::{self, Observations, Start};
 
 use crate::stage::{Ctx, Stage};
-use crate::vocab::{CameraEstimate, HandEye as Output, Poses, RobotPoses, Views};
+use crate::vocab::views::reasons;
+use crate::vocab::{CameraEstimate, Dropped, HandEye as Output, Poses, RobotPoses, Views};
 use crate::{Error, Result};
 
 /// Parameters of `handeye`.
@@ -40,6 +47,10 @@ pub struct Params {
     /// the images: X and Z are then fitted in pose space, and the one-stage joint model,
     /// which trusts the robot, is not used.
     pub max_rms_ratio: f64,
+    /// A pose whose robot pose disagrees with its view, given X and Z from the agreeing poses,
+    /// by more than this many times their median (the board's displacement at its corner, mm)
+    /// is left out.
+    pub max_view_ratio: f64,
 }
 
 impl Default for Params {
@@ -48,6 +59,7 @@ impl Default for Params {
             min_rotation_deg: 5.0,
             min_axis_spread_deg: 5.0,
             max_rms_ratio: 3.0,
+            max_view_ratio: 10.0,
         }
     }
 }
@@ -160,6 +172,184 @@ pub fn linear(robot: &[Iso3], cam: &[Iso3], params: &Params) -> Result<(Iso3, Is
     let x = Iso3::from_parts(Vector3::new(t[0], t[1], t[2]).into(), qx);
     let z = Iso3::from_parts(Vector3::new(t[3], t[4], t[5]).into(), qz);
     Ok((x, z))
+}
+
+/// How far the chain `X⁻¹·T⁻¹·Z` puts the board from where its view `cam` (A) sees it: the
+/// displacement of the board's centre `centre_w` (mm) and the rotation angle (rad).
+fn disagreement(xz: &(Iso3, Iso3), robot: &Iso3, cam: &Iso3, centre_w: &Point3<f64>) -> (f64, f64) {
+    let chain = xz.0.inverse() * robot.inverse() * xz.1;
+    (
+        (chain * centre_w - cam * centre_w).norm(),
+        (chain.rotation * cam.rotation.inverse()).angle(),
+    )
+}
+
+/// A floor of the typical disagreement, far below any robot's accuracy: it keeps exact data
+/// (disagreements of 1e-12 mm) from being judged by its rounding.
+const FLOOR_MM: f64 = 1e-3;
+
+/// Triples tried at most (all of them up to 20 poses).
+const MAX_TRIPLES: usize = 1200;
+
+/// X = T_H←C and Z = T_B←W.
+type HandEyeXz = (Iso3, Iso3);
+
+/// A pose's disagreement with an X, Z: (at the board's corner mm, centre mm, rotation rad).
+type Misfit = (f64, f64, f64);
+
+/// The linear X, Z of the poses that agree with each other, and per pose, why it was left out
+/// (`None` for the agreeing). `ids` names the poses in the reasons; `centre_w` is the board's
+/// centre, where the disagreement is measured.
+///
+/// A pose's disagreement is how far X and Z put its board from where its image sees it: the
+/// centre's displacement plus the rotation's at the board's corner (the angle times the
+/// centre's distance from the origin circle), mm. Least median of squares over the linear
+/// solutions of three poses (every triple up to 20 poses, a spread of them beyond) finds the X,
+/// Z that a strict majority of poses lie nearest; a pose agrees when its disagreement with the
+/// solution of the agreeing poses is within `max_view_ratio` times their median (and 1 µm).
+/// A solution between the agreeing poses and the others, middling near all, is found out by
+/// the triple that holds four poses or more ten times nearer. Without a strict majority,
+/// which poses are right cannot be told: the stage fails naming each pose left out.
+pub fn agreeing(
+    robot: &[Iso3],
+    cam: &[Iso3],
+    ids: &[usize],
+    centre_w: Point3<f64>,
+    params: &Params,
+) -> Result<(HandEyeXz, Vec<Option<Dropped>>)> {
+    let n = robot.len();
+    let all = linear(robot, cam, params);
+    if n <= MIN_POSES {
+        return all.map(|xz| (xz, vec![None; n]));
+    }
+    let lever = centre_w.coords.norm();
+    let errors = |xz: &HandEyeXz| -> Vec<Misfit> {
+        (0..n)
+            .map(|i| {
+                let (mm, rad) = disagreement(xz, &robot[i], &cam[i], &centre_w);
+                (mm + rad * lever, mm, rad)
+            })
+            .collect()
+    };
+    let solve_kept = |keep: &[bool]| {
+        let (r, c): (Vec<Iso3>, Vec<Iso3>) = (0..n)
+            .filter(|&i| keep[i])
+            .map(|i| (robot[i], cam[i]))
+            .unzip();
+        linear(&r, &c, params)
+    };
+    let majority = n / 2 + 1;
+    let kth = |e: &[Misfit]| {
+        let mut v: Vec<f64> = e.iter().map(|x| x.0).collect();
+        v.sort_by(f64::total_cmp);
+        v[majority - 1]
+    };
+    let total = n * (n - 1) * (n - 2) / 6;
+    let stride = total.div_ceil(MAX_TRIPLES).max(1);
+    let mut best: Option<(f64, Vec<Misfit>)> = all.as_ref().ok().map(|xz| {
+        let e = errors(xz);
+        (kth(&e), e)
+    });
+    let mut t = 0usize;
+    let mut triples: Vec<(Iso3, Iso3)> = Vec::new();
+    for i in 0..n {
+        for j in i + 1..n {
+            for k in j + 1..n {
+                t += 1;
+                if !t.is_multiple_of(stride) {
+                    continue;
+                }
+                let three = |v: &[Iso3]| [v[i], v[j], v[k]];
+                let Ok(xz) = linear(&three(robot), &three(cam), params) else {
+                    continue;
+                };
+                let e = errors(&xz);
+                let score = kth(&e);
+                if best.as_ref().is_none_or(|b| score < b.0) {
+                    best = Some((score, e));
+                }
+                triples.push(xz);
+            }
+        }
+    }
+    let Some((score, e)) = best else {
+        return all.map(|xz| (xz, vec![None; n]));
+    };
+    let median_of = |e: &[Misfit], keep: &[bool]| {
+        let mut v: Vec<f64> = (0..n).filter(|&i| keep[i]).map(|i| e[i].0).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut keep: Vec<bool> = e.iter().map(|x| x.0 <= score).collect();
+    let mut xz = solve_kept(&keep)?;
+    let mut e = errors(&xz);
+    let mut typical = median_of(&e, &keep);
+    for _ in 0..3 {
+        let tol = (params.max_view_ratio * typical).max(FLOOR_MM);
+        let next: Vec<bool> = e.iter().map(|x| x.0 <= tol).collect();
+        if next == keep || next.iter().filter(|k| **k).count() < MIN_POSES {
+            break;
+        }
+        keep = next;
+        xz = solve_kept(&keep)?;
+        e = errors(&xz);
+        typical = median_of(&e, &keep);
+    }
+    // Between a majority of poses that agree and a minority that do not lies a solution all of
+    // them are middling near, which least squares of a majority may prefer. A triple whose
+    // solution holds four poses or more ten times nearer than that median is the agreement.
+    let tight = (typical / params.max_view_ratio).max(FLOOR_MM);
+    let kept = keep.iter().filter(|k| **k).count();
+    let nearer = triples
+        .iter()
+        .map(|xz| {
+            errors(xz)
+                .iter()
+                .map(|x| x.0 <= tight)
+                .collect::<Vec<bool>>()
+        })
+        .filter(|w| {
+            let c = w.iter().filter(|x| **x).count();
+            c >= 4 && c < kept
+        })
+        .max_by_key(|w| w.iter().filter(|x| **x).count());
+    if let Some(within) = nearer
+        && let Ok(xz_w) = solve_kept(&within)
+    {
+        let e_w = errors(&xz_w);
+        let tol = (params.max_view_ratio * median_of(&e_w, &within)).max(FLOOR_MM);
+        keep = e_w.iter().map(|x| x.0 <= tol).collect();
+        xz = solve_kept(&keep)?;
+        e = errors(&xz);
+        typical = median_of(&e, &keep);
+    }
+    let dropped: Vec<Option<Dropped>> = (0..n)
+        .map(|i| {
+            (!keep[i]).then(|| {
+                Dropped::new(
+                    HandEye::KIND,
+                    format!(
+                        "its robot pose disagrees with its board image: X and Z from the other poses put the board {:.2} mm and {:.3}° from where the image sees it, {:.0}× their typical {:.3} mm (at the board's corner): is the board image another pose's, or the robot pose wrong?",
+                        e[i].1,
+                        e[i].2.to_degrees(),
+                        e[i].0 / typical.max(FLOOR_MM),
+                        typical
+                    ),
+                )
+            })
+        })
+        .collect();
+    let left = keep.iter().filter(|k| **k).count();
+    if 2 * left <= n {
+        return Err(degenerate(format!(
+            "only {left} of {n} poses agree with the robot, too few to tell which are right ({})",
+            reasons(
+                (0..n)
+                    .filter_map(|i| Some((ids.get(i).copied().unwrap_or(i), dropped[i].as_ref()?)))
+            )
+        )));
+    }
+    Ok((xz, dropped))
 }
 
 /// Pose-space refinement of X and Z, for robots whose pose errors dwarf the image noise: the
@@ -302,7 +492,8 @@ pub fn board_centre(target: &Target) -> Point3<f64> {
 }
 
 /// X and Z from the views, `robot` (T_B←H) and `poses` (each view's own A_i) per view, seen by
-/// `camera` (held fixed) whose own reprojection RMS is `camera_rms_px`.
+/// `camera` (held fixed) whose own reprojection RMS is `camera_rms_px`. Poses that disagree
+/// with the others are left out ([`agreeing`]) and named in the output.
 pub fn solve(
     camera: &Camera,
     camera_rms_px: f64,
@@ -312,19 +503,27 @@ pub fn solve(
     board_centre_mm: Point3<f64>,
     params: &Params,
 ) -> Result<Output> {
-    let linear = linear(robot, poses, params)?;
+    let ids: Vec<usize> = views.iter().map(|v| v.pose).collect();
+    let (linear, dropped) = agreeing(robot, poses, &ids, board_centre_mm, params)?;
+    let kept = |i: &usize| dropped[*i].is_none();
+    let views: Vec<ViewObs> = (0..views.len())
+        .filter(kept)
+        .map(|i| views[i].clone())
+        .collect();
+    let robot: Vec<Iso3> = (0..robot.len()).filter(kept).map(|i| robot[i]).collect();
+    let poses: Vec<Iso3> = (0..poses.len()).filter(kept).map(|i| poses[i]).collect();
     let no_stripes = vec![Vec::new(); views.len()];
     let obs = Observations {
-        views,
+        views: &views,
         stripes: &no_stripes,
-        robot: Some(robot),
+        robot: Some(&robot),
         joints: None,
     };
     let start = Start {
         camera: *camera,
         hand_eye: Some(linear.0),
         robot_world: Some(linear.1),
-        poses: poses.to_vec(),
+        poses: poses.clone(),
         plane: None,
     };
     let jp = joint::Params::default();
@@ -337,9 +536,10 @@ pub fn solve(
             robot_inaccurate: false,
             chain_rms_px,
             max_rms_ratio: params.max_rms_ratio,
+            dropped,
         });
     }
-    let (x, z, cov) = refine_pose_space(robot, poses, linear, board_centre_mm)?;
+    let (x, z, cov) = refine_pose_space(&robot, &poses, linear, board_centre_mm)?;
     let start = Start {
         hand_eye: Some(x),
         robot_world: Some(z),
@@ -362,12 +562,13 @@ pub fn solve(
         cov,
         index: None,
     });
-    r.poses = poses.to_vec();
+    r.poses = poses;
     Ok(Output {
         linear,
         refined: r,
         robot_inaccurate: true,
         chain_rms_px,
         max_rms_ratio: params.max_rms_ratio,
+        dropped,
     })
 }

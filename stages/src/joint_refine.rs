@@ -22,9 +22,10 @@ use robocal_core::solve::kinematics_fit;
 use robocal_core::solve::params::{CAMERA_LEN, POSE_LEN};
 
 use crate::stage::{Ctx, Stage};
+use crate::vocab::views::reasons;
 use crate::vocab::{
-    Calibration, CameraEstimate, HandEye, LaserPlane, Poses, RobotPoses, StripeCentres, Views,
-    add_warnings,
+    Calibration, CameraEstimate, Dropped, HandEye, LaserPlane, PoseResult, Poses, RobotPoses,
+    StripeCentres, Views, add_warnings,
 };
 use crate::{Error, Result};
 
@@ -80,20 +81,62 @@ impl Stage for JointRefine {
 /// robot is too inaccurate for the one-stage model, when the camera and the plane come from
 /// the images alone and X, Z from the pose-space fit of `handeye`.
 pub fn calibration(session_id: &str, s: &Inputs<'_>, params: &Params) -> Result<Calibration> {
-    let views = &s.views.views;
     let mut warnings = s.views.warnings.clone();
     if let Some(st) = s.stripes {
         add_warnings(&mut warnings, st.warnings.iter().cloned());
     }
+    // The views whose robot pose `handeye` kept; the others are left out of the model.
+    let all = &s.views.views;
+    let left_out = |v: usize| {
+        s.hand_eye
+            .filter(|_| s.robot.is_some())
+            .and_then(|h| h.dropped.get(v).cloned().flatten())
+    };
+    let used: Vec<usize> = (0..all.len()).filter(|&v| left_out(v).is_none()).collect();
+    let views: &Vec<_> = &used.iter().map(|&v| all[v].clone()).collect();
+    let own_poses = Poses(
+        used.iter()
+            .filter_map(|&v| s.poses.0.get(v).copied())
+            .collect(),
+    );
     // The plane's kept stripe centres are what the joint model sees.
     let stripes: Vec<Vec<Vector2<f64>>> = match s.plane {
-        Some(f) => f.kept.clone(),
+        Some(f) => used
+            .iter()
+            .map(|&v| f.kept.get(v).cloned().unwrap_or_default())
+            .collect(),
         None => vec![Vec::new(); views.len()],
     };
     let (robot, hand_eye) = match (s.robot, s.hand_eye) {
         (Some(r), Some(h)) => (Some(r.for_views(views, JointRefine::KIND)?), Some(h)),
         _ => (None, None),
     };
+    // What became of each pose before the model sees them; too many left out is a failure.
+    let mut poses = s.views.poses.clone();
+    let mut stripe_images = 0;
+    for (v, p) in poses
+        .iter_mut()
+        .filter(|p| p.rejected.is_none())
+        .enumerate()
+    {
+        if let Some(why) = left_out(v) {
+            p.rejected = Some(why);
+            continue;
+        }
+        match s.stripes.and_then(|st| st.by_index.get(&p.pose)) {
+            Some(Ok(c)) => {
+                stripe_images += 1;
+                p.stripe_points = c.len();
+                p.stripe_problem = s.plane.and_then(|f| f.dropped.get(v).cloned().flatten());
+            }
+            Some(Err(e)) => {
+                stripe_images += 1;
+                p.stripe_problem = Some(e.clone());
+            }
+            None => {}
+        }
+    }
+    check_enough(&poses, s.plane.is_some().then_some(stripe_images))?;
     let kinematics = params.kinematics != KinematicsModel::Off;
     let joints = s
         .robot
@@ -109,7 +152,7 @@ pub fn calibration(session_id: &str, s: &Inputs<'_>, params: &Params) -> Result<
         camera: s.camera.camera,
         hand_eye: start_x.map(|e| e.x),
         robot_world: start_x.map(|e| e.z),
-        poses: s.poses.0.clone(),
+        poses: own_poses.0.clone(),
         plane: s.plane.map(|f| f.plane),
     };
     let mut robot_inaccurate = hand_eye.is_some_and(|h| h.robot_inaccurate);
@@ -171,20 +214,14 @@ pub fn calibration(session_id: &str, s: &Inputs<'_>, params: &Params) -> Result<
         )?,
     };
     check_noise(&refined, params)?;
-    let mut poses = s.views.poses.clone();
     for (k, p) in poses
         .iter_mut()
         .filter(|p| p.rejected.is_none())
         .enumerate()
     {
-        p.own_pose_cam_world = s.poses.0.get(k).copied();
+        p.own_pose_cam_world = own_poses.0.get(k).copied();
         p.pose_cam_world = refined.poses.get(k).copied();
         p.reprojection_rms_px = refined.view_rms_px.get(k).copied();
-        match s.stripes.and_then(|st| st.by_index.get(&p.pose)) {
-            Some(Ok(c)) => p.stripe_points = c.len(),
-            Some(Err(e)) => p.stripe_problem = Some(e.clone()),
-            None => {}
-        }
     }
     Ok(Calibration {
         session_id: session_id.to_string(),
@@ -288,6 +325,41 @@ fn kinematic(
         encoder_sigma_deg: Some(ps.encoder_sigma_deg),
     });
     Ok(bench)
+}
+
+/// A session degrades per pose, but not past half: when as many poses are left out as kept
+/// (or, with a laser plane, as many of the kept poses' stripes, of the `stripe_images` poses
+/// that have one), the rest cannot be told apart from the broken, and the session fails naming
+/// every pose's reason.
+fn check_enough(poses: &[PoseResult], stripe_images: Option<usize>) -> Result<()> {
+    let out: Vec<(usize, &Dropped)> = poses
+        .iter()
+        .filter_map(|p| Some((p.pose, p.rejected.as_ref()?)))
+        .collect();
+    if 2 * out.len() >= poses.len() {
+        return Err(degenerate(format!(
+            "{} of the {} poses were left out, as many as were kept or more: too few to trust ({})",
+            out.len(),
+            poses.len(),
+            reasons(out)
+        )));
+    }
+    let lost: Vec<(usize, &Dropped)> = poses
+        .iter()
+        .filter(|p| p.rejected.is_none())
+        .filter_map(|p| Some((p.pose, p.stripe_problem.as_ref()?)))
+        .collect();
+    if let Some(n) = stripe_images
+        && n > 0
+        && 2 * lost.len() >= n
+    {
+        return Err(degenerate(format!(
+            "the stripes of {} of the {n} poses with a stripe image were left out, as many as were kept or more: too few to trust ({})",
+            lost.len(),
+            reasons(lost)
+        )));
+    }
+    Ok(())
 }
 
 /// The quality gate: image noise far above what a camera gives means the model is wrong.

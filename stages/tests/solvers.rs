@@ -280,23 +280,178 @@ fn handeye_exact_and_joint_refine_exact() {
 fn laser_plane_exact_and_noisy() {
     let cam = camera();
     let poses = board_poses(6);
+    let ids: Vec<usize> = (0..poses.len()).collect();
     let s = stripes(&cam, &poses, plane());
-    let f = laser_plane::fit(&cam, &poses, &s, &laser_plane::Params::default()).expect("plane");
+    let p = laser_plane::Params::default();
+    let f = laser_plane::fit(&cam, &poses, &s, &ids, &p).expect("plane");
     let (n, d) = plane();
     assert!(
         (f.plane.normal - n).norm() < 1e-9 && rel(f.plane.d_mm, d) < 1e-9 && f.fit_rms_mm < 1e-9
     );
+    assert!(f.dropped.iter().all(Option::is_none), "{:?}", f.dropped);
+    // Noisy: 0.1 px across and along (σ) on the stripes, and each board pose off by what its
+    // circles leave (0.02 mm and 0.01° σ), over the views of 16 poses with a stripe in view,
+    // 12 seeds. No view is taken for a stranger (the errors are every view's alike), and the
+    // plane moves by the noise only.
+    let many = board_poses(16);
+    let s16 = stripes(&cam, &many, plane());
+    let ids16: Vec<usize> = (0..many.len()).collect();
+    for seed in 0..12 {
+        let mut rng = Normal(100 + seed);
+        let noisy: Vec<Vec<Vector2<f64>>> = s16
+            .iter()
+            .map(|v| {
+                v.iter()
+                    .map(|q| q + Vector2::new(rng.draw(), rng.draw()) * 0.1)
+                    .collect()
+            })
+            .collect();
+        let off: Vec<Iso3> = many
+            .iter()
+            .map(|a| {
+                let rot = Vector3::new(rng.draw(), rng.draw(), rng.draw()) * 0.01f64.to_radians();
+                let t = Vector3::new(rng.draw(), rng.draw(), rng.draw()) * 0.02;
+                iso_from_rotvec(rot, t) * a
+            })
+            .collect();
+        let f = laser_plane::fit(&cam, &off, &noisy, &ids16, &p).expect("plane");
+        assert!(
+            f.dropped.iter().all(Option::is_none),
+            "seed {seed}: {:?}",
+            f.dropped
+        );
+        // The board errors tilt each view's line: the normal moves by 1.1e-3 RMS over these
+        // seeds (measured; worst 2.8e-3), so 5e-3 is the noise's, not a tuned bound.
+        assert!(
+            (f.plane.normal - n).norm() < 5e-3,
+            "seed {seed}: {}",
+            f.plane.normal
+        );
+    }
+    // Pose 2's stripe image is pose 4's: its line lies on pose 2's board plane but off the
+    // laser plane. It is left out, named, and the plane is exact from the others.
+    let mut swapped = s.clone();
+    swapped[2] = s[4].clone();
+    let f = laser_plane::fit(&cam, &poses, &swapped, &ids, &p).expect("plane");
+    assert!(
+        (f.plane.normal - n).norm() < 1e-9 && rel(f.plane.d_mm, d) < 1e-9,
+        "{:?}",
+        f.plane
+    );
+    for (v, why) in f.dropped.iter().enumerate() {
+        assert_eq!(why.is_some(), v == 2, "view {v}: {why:?}");
+    }
+    assert!(
+        f.dropped[2]
+            .as_ref()
+            .is_some_and(|w| w.reason.contains("another pose"))
+    );
+    assert!(f.kept[2].is_empty());
+    // Half the stripes lit by another plane (light on something else): as many views agree on
+    // each plane, no strict majority on either, and the error names the poses left out. The
+    // other plane: the laser's turned by 4° about a line near the board's centre, so that its
+    // stripes stay in the images; the views where both planes' stripes are in view.
+    let centre = Vector3::new(0.0, 0.0, 110.0);
+    let on_plane = centre - n * (n.dot(&centre) + d);
+    let n2 = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 4f64.to_radians()) * n;
+    let many = board_poses(16);
+    let (good, other) = (
+        stripes(&cam, &many, plane()),
+        stripes(&cam, &many, (n2, -n2.dot(&on_plane))),
+    );
+    let both: Vec<usize> = (0..many.len())
+        .filter(|&v| good[v].len() >= 10 && other[v].len() >= 10)
+        .take(6)
+        .collect();
+    assert_eq!(both.len(), 6, "six views with both stripes in view");
+    let poses6: Vec<Iso3> = both.iter().map(|&v| many[v]).collect();
+    let half: Vec<Vec<Vector2<f64>>> = both
+        .iter()
+        .enumerate()
+        .map(|(k, &v)| {
+            if k < 3 {
+                other[v].clone()
+            } else {
+                good[v].clone()
+            }
+        })
+        .collect();
+    let e = laser_plane::fit(&cam, &poses6, &half, &[10, 11, 12, 13, 14, 15], &p)
+        .expect_err("half broken");
+    let msg = e.to_string();
+    assert!(
+        msg.contains("3 of the 6") && msg.contains("too few to tell"),
+        "{msg}"
+    );
+    let named = (10..16)
+        .filter(|k| msg.contains(&format!("pose {k} ")))
+        .count();
+    assert_eq!(named, 3, "{msg}");
     // All poses the same: the lines are one line, the plane is undetermined.
     let same = vec![poses[0]; 4];
     let s1 = stripes(&cam, &same, plane());
-    let e = laser_plane::fit(&cam, &same, &s1, &laser_plane::Params::default())
-        .expect_err("degenerate");
+    let e = laser_plane::fit(&cam, &same, &s1, &ids[..4], &p).expect_err("degenerate");
     assert!(e.to_string().contains("parallel"), "{e}");
     // No stripe anywhere (laser off).
     let none = vec![Vec::new(); poses.len()];
-    let e = laser_plane::fit(&cam, &poses, &none, &laser_plane::Params::default())
-        .expect_err("laser off");
+    let e = laser_plane::fit(&cam, &poses, &none, &ids, &p).expect_err("laser off");
     assert!(e.to_string().contains("laser off"), "{e}");
+}
+
+/// A pose whose robot pose is another pose's (a board image of another pose, a row written
+/// twice) disagrees with the rest: it is left out and named, and X and Z are exact from the
+/// others; with half the poses so, which are right cannot be told, and the stage fails
+/// naming each. On noisy robot poses (0.05 mm, 0.01°), no pose is taken for a stranger.
+#[test]
+fn handeye_leaves_out_a_pose_that_disagrees() {
+    let poses = board_poses(10);
+    let robot = robot_of(&poses);
+    let ids: Vec<usize> = (20..30).collect();
+    let centre = Point3::new(20.0, 15.0, 0.0);
+    let p = handeye::Params::default();
+    let mut wrong = robot.clone();
+    wrong[6] = robot[2];
+    let ((x, z), dropped) = handeye::agreeing(&wrong, &poses, &ids, centre, &p).expect("agrees");
+    for (v, why) in dropped.iter().enumerate() {
+        assert_eq!(why.is_some(), v == 6, "view {v}: {why:?}");
+    }
+    assert!(
+        dropped[6]
+            .as_ref()
+            .is_some_and(|w| w.reason.contains("disagrees"))
+    );
+    for (est, truth) in [(x, hand_eye()), (z, robot_world())] {
+        let (r, t) = pose_difference(&est, &truth);
+        assert!(r < 1e-9 && t < 1e-6, "{r} rad {t} mm");
+    }
+    // Half the poses shifted by 5 mm and turned by 2°, each its own way.
+    let mut half = robot.clone();
+    for (k, t) in half.iter_mut().enumerate().take(5) {
+        let f = k as f64 + 1.0;
+        *t *= iso_from_rotvec(
+            Vector3::new(0.02, -0.03 * f, 0.01),
+            Vector3::new(5.0, -f, 2.0),
+        );
+    }
+    let e = handeye::agreeing(&half, &poses, &ids, centre, &p).expect_err("half broken");
+    assert!(e.to_string().contains("too few to tell"), "{e}");
+    // Noisy robot poses, 12 seeds.
+    for seed in 0..12 {
+        let mut rng = Normal(300 + seed);
+        let noisy: Vec<Iso3> = robot
+            .iter()
+            .map(|t| {
+                let rot = Vector3::new(rng.draw(), rng.draw(), rng.draw()) * 0.01f64.to_radians();
+                let dt = Vector3::new(rng.draw(), rng.draw(), rng.draw()) * 0.05;
+                t * iso_from_rotvec(rot, dt)
+            })
+            .collect();
+        let (_, dropped) = handeye::agreeing(&noisy, &poses, &ids, centre, &p).expect("agrees");
+        assert!(
+            dropped.iter().all(Option::is_none),
+            "seed {seed}: {dropped:?}"
+        );
+    }
 }
 
 #[test]

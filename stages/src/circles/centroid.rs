@@ -4,7 +4,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 
 use robocal_core::session::Polarity;
 
-use super::{Blob, Params};
+use super::Blob;
 
 /// How to turn a background level in ink back into the illumination it stands for.
 #[derive(Clone, Copy)]
@@ -79,43 +79,66 @@ impl Ellipse {
     }
 }
 
-/// The gravity centroid of a blob.
+/// A blob's measuring window: its filled ellipse (semi-axes 2·√λ of its second moments), and
+/// the pixel columns and rows that hold it dilated by the margin and a background ring beyond.
+struct Window {
+    ellipse: Ellipse,
+    cols: std::ops::RangeInclusive<usize>,
+    rows: std::ops::RangeInclusive<usize>,
+    /// The ring's width, px.
+    ring: f64,
+}
+
+impl Window {
+    /// `None` when the window leaves the `w × h` image.
+    fn of(blob: &Blob, margin_px: f64, w: usize, h: usize) -> Option<Self> {
+        let eig = blob.cov.symmetric_eigen();
+        let (e1, e2) = (eig.eigenvectors.column(0), eig.eigenvectors.column(1));
+        let a = 2.0 * eig.eigenvalues[0].max(0.0).sqrt();
+        let b = 2.0 * eig.eigenvalues[1].max(0.0).sqrt();
+        let c = blob.centroid;
+        let ring = 3.0;
+        let reach = a.max(b) + margin_px + ring + 1.0;
+        let (u0, u1) = ((c.x - reach).floor(), (c.x + reach).ceil());
+        let (v0, v1) = ((c.y - reach).floor(), (c.y + reach).ceil());
+        if u0 < 0.0 || v0 < 0.0 || u1 >= w as f64 || v1 >= h as f64 {
+            return None;
+        }
+        Some(Self {
+            ellipse: Ellipse {
+                c,
+                e1: [e1.x, e1.y],
+                e2: [e2.x, e2.y],
+                a,
+                b,
+            },
+            cols: u0 as usize..=u1 as usize,
+            rows: v0 as usize..=v1 as usize,
+            ring,
+        })
+    }
+}
+
+/// The gravity centroid of a blob, over its ellipse dilated by `margin_px`.
 pub(super) fn gravity_centroid(
     ink: &[f64],
     w: usize,
     h: usize,
     blob: &Blob,
     level: Level,
-    params: &Params,
+    margin_px: f64,
 ) -> Option<Vector2<f64>> {
-    let eig = blob.cov.symmetric_eigen();
-    let (e1, e2) = (
-        eig.eigenvectors.column(0).into_owned(),
-        eig.eigenvectors.column(1).into_owned(),
-    );
-    // Semi-axes of the filled ellipse: 2·√λ.
-    let a = 2.0 * eig.eigenvalues[0].max(0.0).sqrt();
-    let b = 2.0 * eig.eigenvalues[1].max(0.0).sqrt();
-    let m = params.window_margin_px;
-    let ring = 3.0;
-    let c = blob.centroid;
-    let reach = a.max(b) + m + ring + 1.0;
-    let (u0, u1) = ((c.x - reach).floor(), (c.x + reach).ceil());
-    let (v0, v1) = ((c.y - reach).floor(), (c.y + reach).ceil());
-    if u0 < 0.0 || v0 < 0.0 || u1 >= w as f64 || v1 >= h as f64 {
-        return None;
-    }
+    let m = margin_px;
+    let Window {
+        ellipse,
+        cols,
+        rows,
+        ring,
+    } = Window::of(blob, m, w, h)?;
+    let c = ellipse.c;
     // Background plane from the ring, fitted to the ink (circles bright): dark intrusions of
     // neighbouring circles are bright in ink and are dropped above the ring's median.
     // Which pixels of the window lie in the dilated ellipse, kept for the weights below.
-    let ellipse = Ellipse {
-        c,
-        e1: [e1.x, e1.y],
-        e2: [e2.x, e2.y],
-        a,
-        b,
-    };
-    let (cols, rows) = (u0 as usize..=u1 as usize, v0 as usize..=v1 as usize);
     let flags = ellipse.window_flags(cols.clone(), rows.clone(), m, m + ring);
     let mut ring_px = Vec::with_capacity(flags.iter().filter(|&&f| f == RING).count());
     let mut window = flags.iter();
@@ -149,6 +172,91 @@ pub(super) fn gravity_centroid(
         return None;
     }
     Some(c + Vector2::new(su / sw, sv / sw))
+}
+
+/// The optics' blur (Gaussian sigma, px) a blob shows, from a window `margin_px` beyond its
+/// edge that takes in all of it: its contrast spreads the circle's image by the blur, so the
+/// contrast's second moments exceed the sharp ellipse's by `σ²` in every direction. The sharp
+/// ellipse has the thresholded blob's shape and the area the contrast holds (its mass over
+/// the contrast of its plateau, which blur does not reach at the centre).
+pub(super) fn blur_sigma(
+    ink: &[f64],
+    w: usize,
+    h: usize,
+    blob: &Blob,
+    level: Level,
+    margin_px: f64,
+) -> Option<f64> {
+    let Window {
+        ellipse,
+        cols,
+        rows,
+        ring,
+    } = Window::of(blob, margin_px, w, h)?;
+    let c = ellipse.c;
+    let flags = ellipse.window_flags(cols.clone(), rows.clone(), margin_px, margin_px + ring);
+    // The background from the ring: its median (the ring is far from the blob's tails).
+    let mut ring_vals = Vec::new();
+    let mut within = Vec::new();
+    let mut core = Vec::new();
+    let (a, b) = (ellipse.a, ellipse.b);
+    let inner = Ellipse {
+        a: 0.5 * a,
+        b: 0.5 * b,
+        ..ellipse
+    };
+    let core_flags = inner.window_flags(cols.clone(), rows.clone(), 0.0, 0.0);
+    for (k, (v, u)) in rows
+        .clone()
+        .flat_map(|v| cols.clone().map(move |u| (v, u)))
+        .enumerate()
+    {
+        let val = ink[v * w + u];
+        match flags[k] {
+            RING => ring_vals.push(val),
+            WITHIN => within.push((u as f64 - c.x, v as f64 - c.y, val)),
+            _ => {}
+        }
+        if core_flags[k] == WITHIN {
+            core.push(val);
+        }
+    }
+    if ring_vals.len() < 8 || core.len() < 4 {
+        return None;
+    }
+    robocal_core::solve::sort_total(&mut ring_vals);
+    robocal_core::solve::sort_total(&mut core);
+    let bg = ring_vals[ring_vals.len() / 2];
+    let plateau = core[core.len() / 2] - bg;
+    let (sign, offset) = level.affine();
+    let illum = (sign * bg + offset).max(1e-3 * level.max);
+    let contrast = plateau / illum;
+    if !(contrast > 0.0) {
+        return None;
+    }
+    let (mut m0, mut mx, mut my) = (0.0, 0.0, 0.0);
+    for &(dx, dy, val) in &within {
+        let wt = (val - bg) / illum;
+        m0 += wt;
+        mx += wt * dx;
+        my += wt * dy;
+    }
+    if !(m0 > 0.0) {
+        return None;
+    }
+    let (cx, cy) = (mx / m0, my / m0);
+    let mut trace = 0.0;
+    for &(dx, dy, val) in &within {
+        let wt = (val - bg) / illum;
+        trace += wt * ((dx - cx).powi(2) + (dy - cy).powi(2));
+    }
+    let trace_w = trace / m0;
+    // The sharp ellipse: the blob's shape, scaled to the area the contrast holds.
+    let area = m0 / contrast;
+    let area_thr = 4.0 * std::f64::consts::PI * blob.cov.determinant().max(0.0).sqrt();
+    let trace_sharp = blob.cov.trace() * area / area_thr;
+    let s2 = (trace_w - trace_sharp) / 2.0;
+    Some(s2.max(0.0).sqrt())
 }
 
 /// The contrast weights' sum and first moments about `c` over the window's pixels

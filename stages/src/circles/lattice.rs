@@ -44,6 +44,7 @@ pub(super) fn find_lattice(
         score(a).total_cmp(&score(b))
     });
     let mut best_partial = 0usize;
+    let mut best: Option<Lattice> = None;
     for &seed in order.iter().take(params.max_seeds) {
         let nn = nearest(blobs[seed].centroid, 9);
         let similar = |i: usize| {
@@ -74,14 +75,22 @@ pub(super) fn find_lattice(
             std::mem::swap(&mut a, &mut b);
         }
         let lattice = grow(blobs, seed, a, b, &nearest, n_grid);
-        if lattice.len() == n_grid {
-            let (imin, imax, jmin, jmax) = extent(&lattice);
-            let (ni, nj) = ((imax - imin + 1) as u32, (jmax - jmin + 1) as u32);
-            if (ni, nj) == (target.cols, target.rows) || (ni, nj) == (target.rows, target.cols) {
-                return Ok(lattice);
-            }
+        let (imin, imax, jmin, jmax) = extent(&lattice);
+        let (ni, nj) = ((imax - imin + 1) as u32, (jmax - jmin + 1) as u32);
+        let fits = (ni, nj) == (target.cols, target.rows) || (ni, nj) == (target.rows, target.cols);
+        if fits && lattice.len() == n_grid {
+            return Ok(lattice);
+        }
+        // A lattice with the grid's extent but holes (circles hidden by something in front of
+        // the board, or lost to glare): the largest such is kept in case no seed finds all.
+        if fits && lattice.len() <= n_grid && best.as_ref().is_none_or(|b| lattice.len() > b.len())
+        {
+            best = Some(lattice.clone());
         }
         best_partial = best_partial.max(lattice.len().min(n_grid));
+    }
+    if let Some(lattice) = best.filter(|l| 2 * l.len() >= n_grid) {
+        return Ok(lattice);
     }
     Err(format!(
         "no {} × {} grid found: the largest lattice had {} of {} circles (occluded, out of view or cluttered)",

@@ -17,6 +17,8 @@
 //!    The perspective bias of centroids is removed later, by the solvers
 //!    ([`robocal_core::centroid_bias`]), which know the pose.
 
+use std::collections::HashMap;
+
 use nalgebra::{Matrix2, Vector2};
 
 use robocal_core::decode::Gray;
@@ -24,13 +26,15 @@ use robocal_core::observation::ViewObs;
 use robocal_core::session::{MIN_POSES, Target};
 
 use crate::stage::{Ctx, Stage};
-use crate::vocab::{Images, PoseResult, Views, add_warnings};
+use crate::vocab::views::reasons;
+use crate::vocab::{Dropped, Images, PoseResult, Views, add_warnings};
 
 mod blobs;
 mod centroid;
 mod lattice;
+mod local;
 use blobs::{blobs, ink};
-use centroid::{Level, gravity_centroid};
+use centroid::{Level, blur_sigma, gravity_centroid};
 use lattice::{find_lattice, label};
 
 /// Parameters of `circles`.
@@ -46,6 +50,11 @@ pub struct Params {
     pub window_margin_px: f64,
     /// Seeds tried before the view is given up.
     pub max_seeds: usize,
+    /// A circle whose centre lies further from the quadratic of its neighbours' than this many
+    /// times the view's robust sigma of such distances (something stands in front of it) ...
+    pub max_local_sigmas: f64,
+    /// ... and further than this, px, is left out.
+    pub local_floor_px: f64,
 }
 
 impl Default for Params {
@@ -54,6 +63,8 @@ impl Default for Params {
             min_area_px: 12,
             threshold: 0.2,
             window_margin_px: 3.0,
+            max_local_sigmas: 6.0,
+            local_floor_px: 0.05,
             max_seeds: 200,
         }
     }
@@ -94,9 +105,10 @@ pub fn detect(
     }
     let ink = ink(image, target.polarity);
     let blobs = blobs(&ink, image.width, image.height, params);
-    if blobs.len() < (target.rows * target.cols) as usize {
+    let n_grid = (target.rows * target.cols) as usize;
+    if blobs.len() < n_grid.div_ceil(2) {
         return Err(format!(
-            "found {} circle-like blobs, fewer than the {} × {} grid",
+            "found {} circle-like blobs, fewer than half the {} × {} grid",
             blobs.len(),
             target.rows,
             target.cols
@@ -104,37 +116,99 @@ pub fn detect(
     }
     let lattice = find_lattice(&blobs, target, params)?;
     let labelled = label(&blobs, &lattice, target)?;
-    let mut out = Vec::with_capacity(labelled.len());
     let level = Level {
         polarity: target.polarity,
         max: f64::from(image.max_level),
     };
-    for (row, col, b) in labelled {
-        // A circle cut by the image border, or too close to it for its window, labels the
-        // grid but is not measured.
-        if blobs[b].clipped {
-            continue;
-        }
-        let Some(pixel) =
-            gravity_centroid(&ink, image.width, image.height, &blobs[b], level, params)
-        else {
-            continue;
-        };
-        out.push(Circle {
+    let margin = window_margin(&ink, image, &blobs, &labelled, level, params);
+    // A circle cut by the image border, or too close to it for its window, labels the grid
+    // but is not measured. Near the border, the configured margin where the blur's is too wide.
+    let measured: Vec<(u32, u32, usize, Vector2<f64>)> = labelled
+        .iter()
+        .filter(|(_, _, b)| !blobs[*b].clipped)
+        .filter_map(|&(row, col, b)| {
+            let at = |m| gravity_centroid(&ink, image.width, image.height, &blobs[b], level, m);
+            at(margin)
+                .or_else(|| {
+                    (margin > params.window_margin_px)
+                        .then(|| at(params.window_margin_px))
+                        .flatten()
+                })
+                .map(|p| (row, col, b, p))
+        })
+        .collect();
+    // A circle something stands in front of moves off its neighbours' grid: it labels the grid
+    // but is not measured.
+    let centres: Vec<(u32, u32, Vector2<f64>)> =
+        measured.iter().map(|&(r, c, _, p)| (r, c, p)).collect();
+    let off = local::inconsistent(&centres, params.max_local_sigmas, params.local_floor_px);
+    let mut out: Vec<Circle> = measured
+        .iter()
+        .zip(&off)
+        .filter(|(_, off)| !**off)
+        .map(|(&(row, col, b, pixel), _)| Circle {
             row,
             col,
             pixel,
             area_px: blobs[b].area,
-        });
-    }
+        })
+        .collect();
     out.sort_by_key(|c| (c.row, c.col));
     if out.len() < 4 {
         return Err(format!(
-            "only {} circles of the grid can be measured away from the image border",
+            "only {} circles of the grid can be measured (away from the image border, with nothing in front of them)",
             out.len()
         ));
     }
     Ok(out)
+}
+
+/// The centroid window's margin beyond a blob's edge: the configured one, widened to 4 sigmas
+/// of the optics' blur where the blur the circles show (their median) would have the
+/// configured margin cut off more than a trace of an edge's light (4 sigmas above 1.5 times
+/// the margin); never into the neighbours' windows.
+fn window_margin(
+    ink: &[f64],
+    image: &Gray,
+    blobs: &[Blob],
+    labelled: &[(u32, u32, usize)],
+    level: Level,
+    params: &Params,
+) -> f64 {
+    let m = params.window_margin_px;
+    let at: HashMap<(u32, u32), usize> = labelled.iter().map(|&(r, c, b)| ((r, c), b)).collect();
+    let mut spacing: Vec<f64> = labelled
+        .iter()
+        .filter_map(|&(r, c, b)| {
+            let next = at.get(&(r, c + 1)).or_else(|| at.get(&(r + 1, c)))?;
+            Some((blobs[*next].centroid - blobs[b].centroid).norm())
+        })
+        .collect();
+    let mut areas: Vec<f64> = labelled.iter().map(|&(_, _, b)| blobs[b].area).collect();
+    if spacing.is_empty() || areas.is_empty() {
+        return m;
+    }
+    robocal_core::solve::sort_total(&mut spacing);
+    robocal_core::solve::sort_total(&mut areas);
+    let diameter = 2.0 * (areas[areas.len() / 2] / std::f64::consts::PI).sqrt();
+    let gap = spacing[spacing.len() / 2] - diameter;
+    let wide = (0.35 * gap).clamp(m, 25.0);
+    let mut sigma: Vec<f64> = labelled
+        .iter()
+        .filter(|(_, _, b)| !blobs[*b].clipped)
+        .take(24)
+        .filter_map(|&(_, _, b)| blur_sigma(ink, image.width, image.height, &blobs[b], level, wide))
+        .collect();
+    if sigma.is_empty() {
+        return m;
+    }
+    robocal_core::solve::sort_total(&mut sigma);
+    let needed = 4.0 * sigma[sigma.len() / 2];
+    if needed > 1.5 * m {
+        needed.min(0.5 * gap - 3.0).max(m)
+    } else {
+        m
+    }
 }
 
 crate::inputs! {
@@ -169,20 +243,28 @@ impl Stage for Circles {
 }
 
 /// Detects the board in every image of the set, in parallel, each image decoded and dropped.
-/// A view whose grid cannot be identified is kept with its reason; fewer than
-/// [`MIN_POSES`] identified views is an error naming every reason.
+/// A view whose image cannot be decoded or whose grid cannot be identified is kept with its
+/// reason; fewer than [`MIN_POSES`] identified views is an error naming every reason.
 pub fn detect_views(images: &Images, target: &Target, params: &Params) -> crate::Result<Views> {
     use rayon::prelude::*;
-    type PerImage = (usize, std::result::Result<Vec<Circle>, String>, Vec<String>);
+    type PerImage = (
+        usize,
+        std::result::Result<Vec<Circle>, Dropped>,
+        Vec<String>,
+    );
     let detected: Vec<PerImage> = images
         .paths
         .items
         .par_iter()
-        .map(|(index, path)| {
-            let img = images.read(*index, path)?;
-            Ok((*index, detect(&img.image, target, params), img.warnings))
+        .map(|(index, path)| match images.read(*index, path) {
+            Ok(img) => (
+                *index,
+                detect(&img.image, target, params).map_err(|r| Dropped::new(Circles::KIND, r)),
+                img.warnings,
+            ),
+            Err(e) => (*index, Err(Dropped::error(Circles::KIND, &e)), Vec::new()),
         })
-        .collect::<crate::Result<_>>()?;
+        .collect();
     let mut out = Views {
         views: Vec::new(),
         poses: Vec::new(),
@@ -201,11 +283,6 @@ pub fn detect_views(images: &Images, target: &Target, params: &Params) -> crate:
         out.poses.push(r);
     }
     if out.views.len() < MIN_POSES {
-        let reasons: Vec<String> = out
-            .poses
-            .iter()
-            .filter_map(|p| p.rejected.as_ref().map(|r| format!("pose {}: {r}", p.pose)))
-            .collect();
         return Err(crate::Error::Degenerate {
             stage: Circles::KIND,
             reason: format!(
@@ -213,7 +290,11 @@ pub fn detect_views(images: &Images, target: &Target, params: &Params) -> crate:
                 out.views.len(),
                 out.poses.len(),
                 MIN_POSES,
-                reasons.join("; ")
+                reasons(
+                    out.poses
+                        .iter()
+                        .filter_map(|p| Some((p.pose, p.rejected.as_ref()?)))
+                )
             ),
         });
     }

@@ -18,15 +18,20 @@
 //!
 //! Pixel coordinates as everywhere: centre of the top-left pixel at (0, 0).
 
+use std::collections::BTreeMap;
+
 use nalgebra::{Vector2, Vector3};
 
 use robocal_core::decode::Gray;
+use robocal_core::session::Target;
 
 use crate::stage::{Ctx, Stage};
-use crate::vocab::{Calibration, Images, StripeCentres, add_warnings};
+use crate::vocab::{Calibration, Dropped, Images, StripeCentres, Views, add_warnings};
 
+mod board;
 mod obliquity;
 mod profile;
+pub use board::Mask;
 use profile::{measure, orientation};
 
 /// Parameters of `stripe`.
@@ -46,16 +51,25 @@ pub struct Params {
     /// Profiles crossing the stripe more obliquely than this (degrees from its normal) are
     /// dropped when the correction is on: beyond it the first-order model does not hold.
     pub max_obliquity_deg: f64,
+    /// On the board, only light within this many pitches of a circle detected in the pose is
+    /// the stripe (half a pitch tiles the grid): past the board's edge, or where something
+    /// hides the board, it falls on what stands there, at another depth.
+    pub board_margin_pitches: f64,
+    /// A board stripe's centres farther than this (pixels, or 5 robust sigmas of their
+    /// scatter if that is more) from the one smooth line through most of them are left out.
+    pub line_tolerance_px: f64,
 }
 
 impl Default for Params {
     fn default() -> Self {
         Self {
             min_peak: 0.25,
-            min_snr: 8.0,
+            min_snr: 5.0,
             window_sigmas: 3.0,
             oblique_correction: true,
             max_obliquity_deg: 50.0,
+            board_margin_pitches: 0.5,
+            line_tolerance_px: 2.0,
         }
     }
 }
@@ -140,11 +154,13 @@ fn rank(len: usize, p: f64) -> usize {
     ((len - 1) as f64 * p).round() as usize
 }
 
-/// Stripe centres of a calibration pose, from its stripe image and its board image.
+/// Stripe centres of a calibration pose, from its stripe image and its board image, where
+/// `mask` says the image sees the board (from the circles detected there) and on one line.
 /// `Err` says why no stripe could be measured.
 pub fn extract_on_board(
     stripe: &Gray,
     board: &Gray,
+    mask: Option<&Mask>,
     params: &Params,
 ) -> std::result::Result<Centres, String> {
     let (w, h) = (stripe.width, stripe.height);
@@ -170,7 +186,28 @@ pub fn extract_on_board(
             .collect();
         percentile(sample.clone(), 0.99) - percentile(sample, 0.01)
     };
-    let limit = (2.0 * 0.04 * range).max(0.0);
+    // An edge stands out from the board image's noise too: the central differences of noise
+    // alone exceed 6 sigmas (gx² + gy² is σ²·χ²₂ with σ² twice the pixels') at 1e-4 of the
+    // pixels.
+    let board_noise = profile::noise(&Plane {
+        w,
+        h,
+        data: &board.data,
+    });
+    let stripe_noise = profile::noise(&Plane {
+        w,
+        h,
+        data: &stripe.data,
+    });
+    board::same_board(
+        &stripe.data,
+        &board.data,
+        w,
+        k,
+        (stripe_noise, board_noise),
+        mask,
+    )?;
+    let limit = (2.0 * 0.04 * range).max(6.1 * board_noise);
     let edges = PrintEdges {
         board: &board.data,
         w,
@@ -178,8 +215,21 @@ pub fn extract_on_board(
         limit2: limit * limit,
     };
     let plane = Plane { w, h, data: &laser };
-    let along_rows = orientation(&plane).ok_or("no laser stripe in the image (laser off?)")?;
-    measure(&plane, along_rows, params, Some(&edges), None)
+    let along_rows =
+        orientation(&plane, mask).ok_or("no laser stripe on the board (laser off?)")?;
+    let mut centres = measure(
+        &plane,
+        along_rows,
+        params,
+        Some(&edges),
+        None,
+        mask,
+        Some(&board.data),
+    )?;
+    if mask.is_some() {
+        centres.pixels = board::on_one_line(&centres.pixels, along_rows, params.line_tolerance_px)?;
+    }
+    Ok(centres)
 }
 
 /// The ambient ratio of a stripe image to its board image: the median of `S/B` over every
@@ -294,7 +344,7 @@ pub fn extract_scan(
         h: image.height,
         data: &image.data,
     };
-    measure(&plane, along_rows, params, None, Some(()))
+    measure(&plane, along_rows, params, None, Some(()), None, None)
 }
 
 /// Whether scan profiles run along rows: true when the laser plane's depth-shift direction
@@ -309,6 +359,8 @@ crate::inputs! {
     pub struct Inputs<'a> {
         pub stripe: &'a Images,
         pub board: Option<&'a Images>,
+        /// The circles of the board images: the board's outline in each pose.
+        pub views: Option<&'a Views>,
         pub calibration: Option<&'a Calibration>,
     }
 }
@@ -330,23 +382,40 @@ impl Stage for Stripe {
     type Inputs<'a> = Inputs<'a>;
     type Outputs = Outputs;
 
-    fn run(_ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> crate::Result<Outputs> {
+    fn run(ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> crate::Result<Outputs> {
+        let masks = i.views.map(|v| masks(v, &ctx.session.meta.target, params));
         Ok(Outputs {
-            centres: measure_images(i.stripe, i.board, i.calibration, params)?,
+            centres: measure_images(i.stripe, i.board, masks.as_ref(), i.calibration, params),
         })
     }
+}
+
+/// Where each identified view's image sees the board, by pose.
+pub fn masks(views: &Views, target: &Target, params: &Params) -> BTreeMap<usize, Mask> {
+    views
+        .views
+        .iter()
+        .filter_map(|v| {
+            Some((
+                v.pose,
+                Mask::of_view(v, target, params.board_margin_pitches)?,
+            ))
+        })
+        .collect()
 }
 
 /// The stripe centres of every image of `stripe`, in parallel, each image decoded and dropped.
 /// With `board`, each stripe image is measured against the board image of its pose; without,
 /// as a scan frame, profiles along rows or columns as the calibration's laser plane dictates
-/// (along rows without one).
+/// (along rows without one). An image that cannot be decoded, or whose stripe cannot be
+/// measured, has its reason in place of centres.
 pub fn measure_images(
     stripe: &Images,
     board: Option<&Images>,
+    masks: Option<&BTreeMap<usize, Mask>>,
     calibration: Option<&Calibration>,
     params: &Params,
-) -> crate::Result<StripeCentres> {
+) -> StripeCentres {
     use rayon::prelude::*;
     let along_rows = calibration
         .and_then(|c| {
@@ -359,34 +428,61 @@ pub fn measure_images(
         .unwrap_or(true);
     type PerImage = (
         usize,
-        std::result::Result<Vec<Vector2<f64>>, String>,
+        std::result::Result<Vec<Vector2<f64>>, Dropped>,
         Vec<String>,
     );
+    let dropped = |reason: String| Dropped::new(Stripe::KIND, reason);
     let per_image: Vec<PerImage> = stripe
         .paths
         .items
         .par_iter()
-        .map(|(index, path)| -> crate::Result<PerImage> {
-            let img = stripe.read(*index, path)?;
-            let mut warnings = img.warnings;
-            let centres = match board.map(|b| b.decode(*index)) {
-                Some(Some(b)) => {
-                    let b = b?;
-                    warnings.extend(b.warnings);
-                    extract_on_board(&img.image, &b.image, params)
-                }
-                Some(None) => Err(format!("pose {index} has no board image")),
-                None => extract_scan(&img.image, along_rows, params),
+        .map(|(index, path)| {
+            // An image that cannot be decoded loses its pose's (or frame's) stripe, not the
+            // session.
+            let mut warnings = Vec::new();
+            let mut read = |images: &Images, path: &std::path::Path| {
+                images
+                    .read(*index, path)
+                    .map(|img| {
+                        warnings.extend(img.warnings);
+                        img.image
+                    })
+                    .map_err(|e| Dropped::error(Stripe::KIND, &e))
             };
-            Ok((*index, centres.map(|c| c.pixels), warnings))
+            let centres = read(stripe, path).and_then(|img| match board {
+                Some(b) => {
+                    let Some((_, board_path)) = b.paths.items.iter().find(|(i, _)| i == index)
+                    else {
+                        return Err(dropped(format!("pose {index} has no board image")));
+                    };
+                    let board_img = read(b, board_path)?;
+                    let mask = match masks.map(|m| m.get(index)) {
+                        // The board was not found in this pose: there is no stripe on it.
+                        Some(None) => {
+                            return Err(dropped(
+                                "the board was not identified in this pose".into(),
+                            ));
+                        }
+                        Some(Some(mask)) => Some(mask),
+                        None => None,
+                    };
+                    extract_on_board(&img, &board_img, mask, params)
+                        .map(|c| c.pixels)
+                        .map_err(dropped)
+                }
+                None => extract_scan(&img, along_rows, params)
+                    .map(|c| c.pixels)
+                    .map_err(dropped),
+            });
+            (*index, centres, warnings)
         })
-        .collect::<crate::Result<_>>()?;
+        .collect();
     let mut out = StripeCentres::default();
     for (index, centres, warnings) in per_image {
         add_warnings(&mut out.warnings, warnings);
         out.by_index.insert(index, centres);
     }
-    Ok(out)
+    out
 }
 
 #[cfg(test)]

@@ -2,13 +2,27 @@
 
 use nalgebra::Vector2;
 
+use super::Mask;
 use super::obliquity::{Profile, correct_obliquity};
 use super::{Centres, Level, Params, Plane, PrintEdges, percentile, rank};
 
-/// True (rows) when the bright stripe pixels spread more vertically than horizontally.
-pub(super) fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
+/// True (rows) when the bright stripe pixels spread more vertically than horizontally; only
+/// the pixels inside `mask` count, where one is given.
+pub(super) fn orientation<P: Level>(p: &Plane<'_, P>, mask: Option<&Mask>) -> Option<bool> {
+    let held =
+        |i: usize| mask.is_none_or(|m| m.holds(Vector2::new((i % p.w) as f64, (i / p.w) as f64)));
     let top = percentile(
-        p.data.iter().step_by(2).map(|&x| x.into()).collect(),
+        match mask {
+            None => p.data.iter().step_by(2).map(|&x| x.into()).collect(),
+            Some(_) => p
+                .data
+                .iter()
+                .enumerate()
+                .step_by(2)
+                .filter(|(i, _)| held(*i))
+                .map(|(_, &x)| x.into())
+                .collect(),
+        },
         0.9995,
     );
     if !(top > 0.0) {
@@ -28,7 +42,7 @@ pub(super) fn orientation<P: Level>(p: &Plane<'_, P>) -> Option<bool> {
                 continue;
             }
             for (i, &level) in run.iter().enumerate() {
-                if level.into() > bright {
+                if level.into() > bright && held(v * p.w + r * RUN + i) {
                     let (x, y) = ((r * RUN + i) as f64, v as f64);
                     n += 1.0;
                     su += x;
@@ -237,29 +251,108 @@ pub(super) fn noise_gate<P: Level>(p: &Plane<'_, P>, params: &Params, typical: f
 /// Measures every line's profile: the best ridge, its width checked against the stripe's, the
 /// centroid (re-centred once) over ±`window_sigmas` widths; on the board, windows touching a
 /// print edge are dropped; on the scan, oblique profiles are corrected.
+/// The fewest lines that must see the stripe above the noise for an image to hold one.
+const MIN_STRIPE_LINES: usize = 10;
+
+/// The stripe's centres across `p`, one per line where a profile passes the gates: the noise
+/// gate (`min_snr` times the image's noise), the peak gate (`min_peak` of the typical ridge),
+/// a width like the stripe's, no print edge in its window (`edge`) and inside `mask`.
+///
+/// With `reflectance` (the board image at the same pose), the peak gate compares the laser's
+/// irradiance, not the light the surface returns: each ridge is taken relative to the board's
+/// level under it (floored at a twentieth of the board's bright level), so that a stripe dim on
+/// a dark plate and bright (or saturated) on light circles is one stripe.
 pub(super) fn measure<P: Level>(
     p: &Plane<'_, P>,
     along_rows: bool,
     params: &Params,
     edge: Option<&PrintEdges<'_>>,
     local_background: Option<()>,
+    mask: Option<&Mask>,
+    reflectance: Option<&[f32]>,
 ) -> std::result::Result<Centres, String> {
     let (n_lines, len) = p.lines(along_rows);
+    // The pixel at position `k` of line `line`, and whether the mask holds it.
+    let pixel = |line: usize, k: f64| {
+        if along_rows {
+            Vector2::new(k, line as f64)
+        } else {
+            Vector2::new(line as f64, k)
+        }
+    };
+    let held = |line: usize, k: f64| mask.is_none_or(|m| m.holds(pixel(line, k)));
+    let floor = reflectance
+        .map(|b| 0.05 * percentile(b.iter().step_by(7).map(|&x| f64::from(x)).collect(), 0.99));
+    // A ridge's response relative to the board's level under it (itself without a board).
+    let relative = |line: usize, k: usize, r: f64| match (reflectance, floor) {
+        (Some(b), Some(floor)) => {
+            let i = if along_rows {
+                line * p.w + k
+            } else {
+                k * p.w + line
+            };
+            r / b.get(i).map_or(floor, |&x| f64::from(x).max(floor))
+        }
+        _ => r,
+    };
     // First pass with a generous ridge half-width, to find the stripe and its width.
     let w0 = 6;
     let lines = lines_of(p, along_rows);
     let first: Vec<(usize, f64)> = (0..n_lines)
         .map(|l| ridge(line_of(&lines, len, l), w0))
         .collect();
-    let typical = percentile(first.iter().map(|b| b.1).collect(), 0.75);
-    let noise_gate = noise_gate(p, params, typical);
-    if noise_gate.is_some_and(|gate| !(typical > gate)) {
-        return Err("no laser stripe in the image (laser off?)".into());
+    // Lines whose ridge lies outside the mask say nothing of the stripe on the board.
+    let inside: Vec<bool> = first
+        .iter()
+        .enumerate()
+        .map(|(l, b)| held(l, b.0 as f64))
+        .collect();
+    let typical = percentile(
+        first
+            .iter()
+            .zip(&inside)
+            .filter(|(_, i)| **i)
+            .map(|(b, _)| b.1)
+            .collect(),
+        0.75,
+    );
+    let typical_rel = match reflectance {
+        Some(_) => percentile(
+            first
+                .iter()
+                .enumerate()
+                .zip(&inside)
+                .filter(|(_, i)| **i)
+                .map(|((l, b), _)| relative(l, b.0, b.1))
+                .collect(),
+            0.75,
+        ),
+        None => typical,
+    };
+    // Relative ridges take the noise gate always: its shortcut compares it with the peak gate
+    // in the image's own levels.
+    let noise_gate = match reflectance {
+        Some(_) => Some(params.min_snr * noise(p)),
+        None => noise_gate(p, params, typical),
+    };
+    // The image holds a stripe when a part of its lines sees one above the noise (a quarter of
+    // them wherever the typical ridge clears the gate; a stripe dim over a dark plate and
+    // bright over light circles clears it on fewer).
+    if let Some(gate) = noise_gate.filter(|gate| !(typical > *gate)) {
+        let lines = inside.iter().filter(|i| **i).count();
+        let above = first
+            .iter()
+            .zip(&inside)
+            .filter(|(b, i)| **i && b.1 > gate)
+            .count();
+        if above < MIN_STRIPE_LINES.max(lines / 20) {
+            return Err("no laser stripe in the image (laser off?)".into());
+        }
     }
     let widths: Vec<f64> = first
         .iter()
         .enumerate()
-        .filter(|(_, b)| b.1 > 0.8 * typical)
+        .filter(|(l, b)| relative(*l, b.0, b.1) > 0.8 * typical_rel && inside[*l])
         .map(|(l, b)| fwhm(p, along_rows, l, b.0, w0) / 2.3548)
         .collect();
     let sigma = percentile(widths, 0.5).max(0.5);
@@ -268,7 +361,10 @@ pub(super) fn measure<P: Level>(
     let mut out = Vec::new();
     for line in 0..n_lines {
         let (k, r) = ridge(line_of(&lines, len, line), w);
-        if r < params.min_peak * typical || noise_gate.is_some_and(|gate| r < gate) {
+        if relative(line, k, r) < params.min_peak * typical_rel
+            || noise_gate.is_some_and(|gate| r < gate)
+            || !held(line, k as f64)
+        {
             continue;
         }
         // The profile must be as wide as the stripe: not a circle, not an edge.
@@ -283,7 +379,7 @@ pub(super) fn measure<P: Level>(
         let Some((c, mass, var)) = centroid(p, along_rows, line, c, half, local) else {
             continue;
         };
-        if (c - k as f64).abs() > 1.5 {
+        if (c - k as f64).abs() > 1.5 || !held(line, c) {
             continue;
         }
         let (lo, hi) = (
@@ -317,16 +413,7 @@ pub(super) fn measure<P: Level>(
     } else {
         out
     };
-    let out: Vec<Vector2<f64>> = out
-        .into_iter()
-        .map(|q| {
-            if along_rows {
-                Vector2::new(q.centre, q.line as f64)
-            } else {
-                Vector2::new(q.line as f64, q.centre)
-            }
-        })
-        .collect();
+    let out: Vec<Vector2<f64>> = out.into_iter().map(|q| pixel(q.line, q.centre)).collect();
     if out.len() < 10 {
         return Err(format!(
             "only {} stripe profiles could be measured (laser off, or the stripe off the board?)",

@@ -240,7 +240,8 @@ fn oblique_curved_stripe_centres_are_unbiased() {
     for g in [0.0, 0.01] {
         let (data, w, h, c) = curved(k, g, sigma_n);
         let p = Plane { w, h, data: &data };
-        let res = measure(&p, true, &Params::default(), None, Some(())).expect("stripe");
+        let res =
+            measure(&p, true, &Params::default(), None, Some(()), None, None).expect("stripe");
         let raw = measure(
             &p,
             true,
@@ -250,6 +251,8 @@ fn oblique_curved_stripe_centres_are_unbiased() {
             },
             None,
             Some(()),
+            None,
+            None,
         )
         .expect("stripe");
         // Along-row errors converted to the distance across the stripe.

@@ -24,6 +24,9 @@ pub struct HandEye {
     pub chain_rms_px: f64,
     /// The `max_rms_ratio` it was judged by.
     pub max_rms_ratio: f64,
+    /// Per view of the input, why its robot pose was left out (it disagrees with the others');
+    /// `linear` and `refined` are of the views kept.
+    pub dropped: Vec<Option<super::views::Dropped>>,
 }
 
 /// The calibration of a session.

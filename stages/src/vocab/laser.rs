@@ -6,10 +6,12 @@ use nalgebra::Vector2;
 use robocal_core::geometry::Plane;
 use robocal_core::observation::ViewObs;
 
+use super::views::Dropped;
+
 /// Stripe centres per pose or scan-frame index, or why none were measured.
 #[derive(Debug, Clone, Default)]
 pub struct StripeCentres {
-    pub by_index: BTreeMap<usize, std::result::Result<Vec<Vector2<f64>>, String>>,
+    pub by_index: BTreeMap<usize, std::result::Result<Vec<Vector2<f64>>, Dropped>>,
     pub warnings: Vec<String>,
 }
 
@@ -34,5 +36,8 @@ pub struct LaserPlane {
     pub fit_rms_mm: f64,
     /// Per view, the stripe pixels kept.
     pub kept: Vec<Vec<Vector2<f64>>>,
+    /// Per view, why its stripe was left out of the plane (it disagrees with the others'),
+    /// where it was.
+    pub dropped: Vec<Option<Dropped>>,
     pub points: usize,
 }

@@ -43,7 +43,7 @@ pub use ports::{Port, PortType, SOURCE, TYPES, Value, source_values};
 pub use robot::{JointReadings, RobotPoses};
 pub use scan::{FramePoints, PointCloud, Scan};
 pub use source::Source;
-pub use views::{PoseResult, Views};
+pub use views::{Dropped, PoseResult, Views};
 
 /// Adds warnings to a list, each once (the same JPEG warning comes from every image).
 pub fn add_warnings(list: &mut Vec<String>, new: impl IntoIterator<Item = String>) {
