@@ -90,6 +90,7 @@ pub fn run(plan: &Plan, session: &Session) -> Result<Calibrated, Failure> {
             stage: "calibrations".into(),
             error: "the graph produced no calibration (its inputs were absent)".into(),
             file: None,
+            pose: None,
         }));
     };
     let scan = match outcome.table_value(plan, "spheres").and_then(Scan::shared) {

@@ -101,6 +101,7 @@ pub fn execute(plan: &Plan, session: &Session) -> Outcome {
             stage: node.id.clone(),
             error,
             file,
+            pose: None,
         };
         out.values[k] = match result {
             Ok(Ok(outs)) => outs.into_iter().map(Some).collect(),

@@ -9,8 +9,9 @@
 //! - `sphere {center_base_mm, diameter_mm, ps_mm, pf_mm, rms_mm}` with `center_base_mm_sd`,
 //!   `diameter_mm_sd`;
 //! - `poses [{pose, used, rotvec_rad, t_mm, reprojection_rms_px}]` (A_i = T_C←W), `used: false`
-//!   with a `reason` for a rejected view (and `stripe_problem` where a used view's stripe could
-//!   not be measured); `reprojection_rms_px`.
+//!   with a `reason`, the `stage` that left the view out and the `file` to blame where there is
+//!   one (and `stripe_problem`, `stripe_problem_stage` where a used view's stripe could not be
+//!   measured or disagreed with the laser plane); `reprojection_rms_px`.
 //!
 //! - with `--kinematics` on a joint-column session: `theta0_correction_deg` (six entries,
 //!   degrees, true θ0 minus the θ0 written in session.yaml, `null` where not identifiable),
@@ -153,14 +154,21 @@ pub fn json(cal: &Calibration, scan: Option<Result<&Scan, &str>>) -> Value {
                     "stripe_points": p.stripe_points,
                 });
                 if let Some(why) = &p.stripe_problem {
-                    v["stripe_problem"] = json!(why);
+                    v["stripe_problem"] = json!(why.reason);
+                    v["stripe_problem_stage"] = json!(why.stage);
                 }
                 v
             }
-            (reason, _) => json!({
-                "pose": p.pose, "used": false,
-                "reason": reason.clone().unwrap_or_else(|| "not used".into()),
-            }),
+            (Some(why), _) => {
+                let mut v = json!({
+                    "pose": p.pose, "used": false, "reason": why.reason, "stage": why.stage,
+                });
+                if let Some(file) = &why.file {
+                    v["file"] = json!(file.display().to_string());
+                }
+                v
+            }
+            (None, None) => json!({"pose": p.pose, "used": false, "reason": "not used"}),
         })
         .collect();
     doc.insert("poses".into(), Value::Array(poses));

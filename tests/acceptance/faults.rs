@@ -1,7 +1,9 @@
 //! Fault injection: broken sessions among good ones, through `robocal run configs/nightly.yaml`.
-//! Every case is a session of its own in one shared archive, run once; each test checks that
-//! its case gave exactly one `failures` row with the file to blame and a clear reason, and that
-//! the good sessions' results are whole. docs/reliability.md lists the cases and outcomes.
+//! Every case is a session of its own in one shared archive, run once. A session broken as a
+//! whole gives exactly one `failures` row with the file to blame and a clear reason; a session
+//! with one broken pose calibrates from the others, `ok`, with one `failures` row for that
+//! pose; with half its poses broken it fails naming each. The good sessions' results stay
+//! whole. docs/reliability.md lists the cases and outcomes.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -86,16 +88,34 @@ fn blank(path: &Path) {
     flat.save(path).expect("write blank");
 }
 
-/// (session, the file its failure names, words of the reason, how to break it).
-type Case = (&'static str, &'static str, &'static str, fn(&Path));
+/// What a case must give: the session's one failure, or the poses it calibrated without.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Expect {
+    Fails,
+    Drops(&'static [i64]),
+}
+use Expect::{Drops, Fails};
+
+/// (session, the file its failure names, words of the reason, what it gives, how to break it).
+type Case = (&'static str, &'static str, &'static str, Expect, fn(&Path));
+
+/// Poses 0–2 get each other's stripe images (0 ← 1 ← 2 ← 0).
+fn rotate_first_three(dir: &Path, sub: &str) {
+    let imgs = images(dir, sub);
+    let tmp = dir.join("rotated.png");
+    std::fs::copy(&imgs[0], &tmp).expect("copy");
+    std::fs::copy(&imgs[1], &imgs[0]).expect("copy");
+    std::fs::copy(&imgs[2], &imgs[1]).expect("copy");
+    std::fs::rename(&tmp, &imgs[2]).expect("move");
+}
 
 const CASES: &[Case] = &[
-    ("truncated-png", "board/", "board", |d| {
+    ("truncated-png", "board/", "board", Drops(&[0]), |d| {
         let img = first_image(d);
         let bytes = std::fs::read(&img).expect("read");
         std::fs::write(&img, &bytes[..bytes.len() / 3]).expect("truncate");
     }),
-    ("corrupt-png", "board/", "board", |d| {
+    ("corrupt-png", "board/", "board", Drops(&[0]), |d| {
         // The signature and header stay; the compressed data is overwritten.
         let img = first_image(d);
         let mut bytes = std::fs::read(&img).expect("read");
@@ -105,97 +125,119 @@ const CASES: &[Case] = &[
         }
         std::fs::write(&img, &bytes).expect("corrupt");
     }),
-    ("zero-byte", "board/", "board", |d| {
+    ("zero-byte", "board/", "board", Drops(&[0]), |d| {
         std::fs::write(first_image(d), b"").expect("empty");
     }),
-    ("wrong-size", "board/", "768 × 576", |d| {
+    ("wrong-size", "board/", "768 × 576", Drops(&[0]), |d| {
         image::GrayImage::from_pixel(100, 80, image::Luma([128]))
             .save(first_image(d))
             .expect("write");
     }),
-    ("wrong-bit-depth", "board/", "pixel type", |d| {
-        // A 32-bit float TIFF: not 8- or 16-bit.
-        let img = image::Rgb32FImage::from_pixel(768, 576, image::Rgb([0.5, 0.5, 0.5]));
-        let path = d.join("board/pose_000.tiff");
-        image::DynamicImage::ImageRgb32F(img)
-            .save(&path)
-            .expect("write tiff");
-        let name = first_image(d)
-            .file_name()
-            .and_then(|n| n.to_str())
-            .expect("name")
-            .to_string();
-        edit_text(d, "poses.csv", |t| {
-            t.replacen(&format!("board/{name}"), "board/pose_000.tiff", 1)
-        });
-    }),
-    ("missing-image", "poses.csv", "does not exist", |d| {
+    (
+        "wrong-bit-depth",
+        "board/",
+        "pixel type",
+        Drops(&[0]),
+        |d| {
+            // A 32-bit float TIFF: not 8- or 16-bit.
+            let img = image::Rgb32FImage::from_pixel(768, 576, image::Rgb([0.5, 0.5, 0.5]));
+            let path = d.join("board/pose_000.tiff");
+            image::DynamicImage::ImageRgb32F(img)
+                .save(&path)
+                .expect("write tiff");
+            let name = first_image(d)
+                .file_name()
+                .and_then(|n| n.to_str())
+                .expect("name")
+                .to_string();
+            edit_text(d, "poses.csv", |t| {
+                t.replacen(&format!("board/{name}"), "board/pose_000.tiff", 1)
+            });
+        },
+    ),
+    ("missing-image", "poses.csv", "does not exist", Fails, |d| {
         std::fs::remove_file(first_image(d)).expect("remove");
     }),
-    ("symlink-out", "poses.csv", "symbolic link", |d| {
+    ("symlink-out", "poses.csv", "symbolic link", Fails, |d| {
         let img = first_image(d);
         let outside = d.parent().expect("parent").join("outside.png");
         std::fs::copy(&img, &outside).expect("copy");
         std::fs::remove_file(&img).expect("remove");
         std::os::unix::fs::symlink(&outside, &img).expect("symlink");
     }),
-    ("dotdot-path", "poses.csv", "..", |d| {
+    ("dotdot-path", "poses.csv", "..", Fails, |d| {
         edit_text(d, "poses.csv", |t| t.replacen("board/", "../board/", 1));
     }),
-    ("nan-in-csv", "poses.csv", "NaN", |d| {
+    ("nan-in-csv", "poses.csv", "NaN", Fails, |d| {
         set_cell(d, 0, 1, "NaN")
     }),
-    ("inf-in-csv", "poses.csv", "inf", |d| {
+    ("inf-in-csv", "poses.csv", "inf", Fails, |d| {
         set_cell(d, 1, 2, "inf")
     }),
-    ("empty-field", "poses.csv", "empty", |d| {
+    ("empty-field", "poses.csv", "empty", Fails, |d| {
         set_cell(d, 2, 3, "")
     }),
-    ("comma-decimal", "poses.csv", "fields on this line", |d| {
-        set_cell(d, 0, 4, "12,5")
-    }),
-    ("duplicate-index", "poses.csv", "without gaps", |d| {
+    (
+        "comma-decimal",
+        "poses.csv",
+        "fields on this line",
+        Fails,
+        |d| set_cell(d, 0, 4, "12,5"),
+    ),
+    ("duplicate-index", "poses.csv", "without gaps", Fails, |d| {
         set_cell(d, 1, 0, "0")
     }),
-    ("missing-index", "poses.csv", "without gaps", |d| {
+    ("missing-index", "poses.csv", "without gaps", Fails, |d| {
         edit_text(d, "poses.csv", |t| {
             let mut lines: Vec<&str> = t.lines().collect();
             lines.remove(2);
             lines.join("\n") + "\n"
         });
     }),
-    ("out-of-order", "poses.csv", "without gaps", |d| {
+    ("out-of-order", "poses.csv", "without gaps", Fails, |d| {
         edit_text(d, "poses.csv", |t| {
             let mut lines: Vec<&str> = t.lines().collect();
             lines.swap(1, 2);
             lines.join("\n") + "\n"
         });
     }),
-    ("unknown-key", "session.yaml", "unknown key `colour`", |d| {
-        edit_text(d, "session.yaml", |t| format!("{t}colour: blue\n"));
-    }),
-    ("wrong-format", "session.yaml", "robocal-session/1", |d| {
-        edit_text(d, "session.yaml", |t| {
-            t.replacen("robocal-session/1", "robocal-session/2", 1)
-        });
-    }),
-    ("two-poses", "", "3", |d| {
+    (
+        "unknown-key",
+        "session.yaml",
+        "unknown key `colour`",
+        Fails,
+        |d| {
+            edit_text(d, "session.yaml", |t| format!("{t}colour: blue\n"));
+        },
+    ),
+    (
+        "wrong-format",
+        "session.yaml",
+        "robocal-session/1",
+        Fails,
+        |d| {
+            edit_text(d, "session.yaml", |t| {
+                t.replacen("robocal-session/1", "robocal-session/2", 1)
+            });
+        },
+    ),
+    ("two-poses", "", "3", Fails, |d| {
         edit_text(d, "poses.csv", |t| {
             t.lines().take(3).collect::<Vec<_>>().join("\n") + "\n"
         });
     }),
-    ("board-not-visible", "", "board", |d| {
+    ("board-not-visible", "", "board", Fails, |d| {
         for img in images(d, "board") {
             blank(&img);
         }
     }),
-    ("laser-off", "", "stripe", |d| {
+    ("laser-off", "", "stripe", Fails, |d| {
         // The stripe images show the board without the laser.
         for (b, s) in images(d, "board").iter().zip(images(d, "stripe")) {
             std::fs::copy(b, s).expect("copy");
         }
     }),
-    ("degenerate-motion", "", "do not determine", |d| {
+    ("degenerate-motion", "", "do not determine", Fails, |d| {
         // The robot never turns: every pose is pose 0, images and joints alike.
         let (board, stripe) = (images(d, "board"), images(d, "stripe"));
         for (b, s) in board.iter().zip(&stripe).skip(1) {
@@ -216,30 +258,69 @@ const CASES: &[Case] = &[
             out.join("\n") + "\n"
         });
     }),
-    ("swapped-stripes", "", "contradict", |d| {
-        // Each pose's stripe image is the next pose's: every stripe lands on the wrong board
-        // plane, and the laser plane through them is nonsense.
-        rotate(d, "stripe");
-    }),
-    ("swapped-boards", "", "mismatched", |d| {
+    (
+        "swapped-stripes",
+        "",
+        "another pose's stripe image",
+        Fails,
+        |d| {
+            // Each pose's stripe image is the next pose's: no stripe lies on its pose's board.
+            rotate(d, "stripe");
+        },
+    ),
+    ("swapped-boards", "", "mismatched", Fails, |d| {
         // Each pose's board and stripe images are the next pose's: the robot's poses and the
         // images disagree by far more than any robot's inaccuracy.
         rotate(d, "board");
         rotate(d, "stripe");
     }),
-    ("sphere-out-of-view", "", "scan", |d| {
+    ("one-stripe-swapped", "", "stripe", Drops(&[3]), |d| {
+        // Pose 3's stripe image is pose 1's: its stripe is not on pose 3's board.
+        let s = images(d, "stripe");
+        std::fs::copy(&s[1], &s[3]).expect("copy");
+    }),
+    ("one-board-swapped", "", "disagrees", Drops(&[2]), |d| {
+        // Pose 2's board image is pose 4's: the robot's pose 2 and the image disagree.
+        let b = images(d, "board");
+        std::fs::copy(&b[4], &b[2]).expect("copy");
+    }),
+    ("half-stripes-swapped", "", "too few to", Fails, |d| {
+        rotate_first_three(d, "stripe");
+    }),
+    (
+        "half-boards-truncated",
+        "",
+        "identified in 2 of 5",
+        Fails,
+        |d| {
+            for img in images(d, "board").iter().take(3) {
+                let bytes = std::fs::read(img).expect("read");
+                std::fs::write(img, &bytes[..bytes.len() / 3]).expect("truncate");
+            }
+        },
+    ),
+    ("sphere-out-of-view", "", "scan", Fails, |d| {
         for img in images(d, "scan") {
             blank(&img);
         }
     }),
 ];
 
+type Row = (String, String, String, String, Option<i64>);
+
+/// A nullable integer column.
+fn ints(df: &polars::prelude::DataFrame, name: &str) -> Vec<Option<i64>> {
+    df.column(name)
+        .and_then(|c| c.i64().map(|v| v.iter().collect()))
+        .unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
 struct Fixture {
     archive: PathBuf,
     out: PathBuf,
     code: ExitCode,
-    /// session_id → (stage, file, error) of its failures rows.
-    failures: Vec<(String, String, String, String)>,
+    /// (session_id, stage, file, error, pose) of each failures row.
+    failures: Vec<Row>,
     /// session_id → status of its calibrations row.
     calibrations: Vec<(String, String)>,
     untouched: bool,
@@ -258,7 +339,7 @@ fn fixture() -> &'static Fixture {
             copy_dir(&archive().join(night), &arch.join(night));
         }
         let bad = arch.join("broken");
-        for (name, _, _, edit) in CASES {
+        for (name, _, _, _, edit) in CASES {
             broken(&bad, name, *edit);
         }
         let before = tree(&arch);
@@ -273,7 +354,8 @@ fn fixture() -> &'static Fixture {
             .zip(strings(&f, "stage"))
             .zip(strings(&f, "file"))
             .zip(strings(&f, "error"))
-            .map(|(((a, b), c), d)| (a, b, c, d))
+            .zip(ints(&f, "pose"))
+            .map(|((((a, b), c), d), e)| (a, b, c, d, e))
             .collect();
         let c = frame(&out, "calibrations");
         let calibrations = strings(&c, "session_id")
@@ -292,25 +374,54 @@ fn fixture() -> &'static Fixture {
     })
 }
 
-/// The case's one failures row, with the file and the words it must name.
+/// The case's failures rows: the session's one, or one per pose it calibrated without (then
+/// the session is `ok`), each with the file and the words it must name.
 fn check(name: &str) {
     let f = fixture();
-    let (_, file, words, _) = CASES
+    let (_, file, words, expect, _) = CASES
         .iter()
         .find(|c| c.0 == name)
         .unwrap_or_else(|| panic!("no case {name}"));
-    let rows: Vec<&(String, String, String, String)> =
-        f.failures.iter().filter(|r| r.0 == name).collect();
-    assert_eq!(rows.len(), 1, "{name}: one failures row, got {rows:?}");
-    let (_, stage, blamed, error) = rows[0];
-    assert!(
-        blamed.contains(file) && (file.is_empty() || blamed.contains(name)),
-        "{name}: the file `{blamed}` (stage {stage}), expected `{file}`: {error}"
-    );
-    assert!(
-        error.contains(words),
-        "{name}: the reason `{error}` (stage {stage}) lacks `{words}`"
-    );
+    let rows: Vec<&Row> = f.failures.iter().filter(|r| r.0 == name).collect();
+    let poses: Vec<Option<i64>> = rows.iter().map(|r| r.4).collect();
+    match expect {
+        Fails => assert_eq!(poses, vec![None], "{name}: one failures row, got {rows:?}"),
+        Drops(ps) => {
+            let want: Vec<Option<i64>> = ps.iter().map(|p| Some(*p)).collect();
+            assert_eq!(poses, want, "{name}: a row per pose left out, got {rows:?}");
+            assert!(
+                f.calibrations.contains(&(name.to_string(), "ok".into())),
+                "{name}: calibrated from the other poses: {:?}",
+                f.calibrations
+            );
+        }
+    }
+    for (_, stage, blamed, error, _) in rows {
+        assert!(
+            blamed.contains(file) && (file.is_empty() || blamed.contains(name)),
+            "{name}: the file `{blamed}` (stage {stage}), expected `{file}`: {error}"
+        );
+        assert!(
+            error.contains(words),
+            "{name}: the reason `{error}` (stage {stage}) lacks `{words}`"
+        );
+    }
+}
+
+/// Half the poses broken: the session fails, and its reason names every broken pose.
+#[test]
+fn half_the_poses_broken_fails_naming_each() {
+    let f = fixture();
+    for name in ["half-stripes-swapped", "half-boards-truncated"] {
+        let rows: Vec<&Row> = f.failures.iter().filter(|r| r.0 == name).collect();
+        let error = &rows.first().unwrap_or_else(|| panic!("{name}: no row")).3;
+        for pose in 0..3 {
+            assert!(
+                error.contains(&format!("pose {pose} (")),
+                "{name}: pose {pose} not named: {error}"
+            );
+        }
+    }
 }
 
 macro_rules! cases {
@@ -356,6 +467,10 @@ cases! {
     degenerate_motion => "degenerate-motion",
     mismatched_stripe_images => "swapped-stripes",
     mismatched_board_images => "swapped-boards",
+    one_stripe_image_of_another_pose => "one-stripe-swapped",
+    one_board_image_of_another_pose => "one-board-swapped",
+    half_the_stripe_images_swapped => "half-stripes-swapped",
+    half_the_board_images_truncated => "half-boards-truncated",
     sphere_out_of_view => "sphere-out-of-view",
 }
 
@@ -363,8 +478,8 @@ cases! {
 fn the_good_sessions_are_whole_and_the_archive_untouched() {
     let f = fixture();
     // The rows, for docs/reliability.md (`--nocapture` shows them).
-    for (id, stage, file, error) in &f.failures {
-        eprintln!("FAULT {id} | {stage} | {file} | {error}");
+    for (id, stage, file, error, pose) in &f.failures {
+        eprintln!("FAULT {id} | {stage} | {pose:?} | {file} | {error}");
     }
     assert_eq!(f.code, ExitCode::from(1), "some sessions failed");
     assert!(f.untouched, "the archive was written");
@@ -383,18 +498,30 @@ fn the_good_sessions_are_whole_and_the_archive_untouched() {
         "{:?}",
         f.calibrations
     );
-    // No failure for a good session, and one row per broken one.
+    // No failure for a good session; one row per broken session, and one per pose left out.
     assert!(f.failures.iter().all(|r| !r.0.starts_with("cell-9")));
-    assert_eq!(f.failures.len(), CASES.len(), "{:?}", f.failures);
-    // Failures are retried on a rerun (same rows); the good sessions are skipped.
+    let failing = CASES.iter().filter(|c| c.3 == Fails).count();
+    let rows: usize = CASES
+        .iter()
+        .map(|c| match c.3 {
+            Fails => 1,
+            Drops(ps) => ps.len(),
+        })
+        .sum();
+    assert_eq!(f.failures.len(), rows, "{:?}", f.failures);
+    // Failures are retried on a rerun (same rows); the good sessions, and those that
+    // calibrated without a pose, are skipped.
     let s = summary(&f.archive, &f.out, Options::default());
-    assert_eq!((s.skipped, s.failed), (GOOD.len(), CASES.len()));
+    assert_eq!(
+        (s.skipped, s.failed),
+        (GOOD.len() + CASES.len() - failing, failing)
+    );
     assert_eq!(
         s.sessions
             .iter()
             .filter(|(_, o)| matches!(o, Outcome::Failed(1)))
             .count(),
-        CASES.len()
+        failing
     );
-    assert_eq!(frame(&f.out, "failures").height(), CASES.len());
+    assert_eq!(frame(&f.out, "failures").height(), rows);
 }

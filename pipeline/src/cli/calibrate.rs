@@ -99,12 +99,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         used,
         cal.poses.len()
     );
-    for p in cal.poses.iter().filter(|p| p.rejected.is_some()) {
-        println!(
-            "  pose {}: left out — {}",
-            p.pose,
-            p.rejected.as_deref().unwrap_or("")
-        );
+    for p in &cal.poses {
+        match (&p.rejected, &p.stripe_problem) {
+            (Some(why), _) => println!(
+                "  pose {}: left out by {} — {}",
+                p.pose, why.stage, why.reason
+            ),
+            (None, Some(why)) if why.stage != "stripe" => println!(
+                "  pose {}: its stripe left out by {} — {}",
+                p.pose, why.stage, why.reason
+            ),
+            _ => {}
+        }
     }
     println!(
         "  camera   fu {:.3} fv {:.3} u0 {:.3} v0 {:.3} px (sd {:.3} {:.3} {:.3} {:.3}); k1 {:.5} k2 {:.5} p1 {:.6} p2 {:.6}",

@@ -20,6 +20,7 @@ use std::time::{Instant, SystemTime};
 
 use rayon::prelude::*;
 use robocal_core::session::{Session, Timestamp};
+use robocal_stages::vocab::{Calibration, PortType};
 
 use crate::config::Loaded;
 use crate::dag::Plan;
@@ -372,6 +373,7 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
                     Error::Io { path, .. } => Some(path.display().to_string()),
                     _ => None,
                 },
+                pose: None,
             });
             (Vec::new(), String::new())
         }
@@ -394,6 +396,7 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
                     stage: "read".into(),
                     error: e.to_string(),
                     file: e.file().map(|p| p.display().to_string()),
+                    pose: None,
                 });
                 None
             }
@@ -403,9 +406,17 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
     };
     let mut stage_seconds = Vec::new();
     let mut rows: BTreeMap<&'static str, Vec<tables::Row>> = BTreeMap::new();
+    // The poses the session calibrated without: rows of `failures`, not failures of the session.
+    let mut left_out: Vec<Failure> = Vec::new();
     if let Some(session) = &session {
         let outcome = execute(ctx.plan, session);
         failures.extend(outcome.failures.iter().cloned());
+        left_out = ["calibrations", "poses"]
+            .iter()
+            .find_map(|t| outcome.table_value(ctx.plan, t))
+            .and_then(Calibration::from_value)
+            .map(Failure::of_poses)
+            .unwrap_or_default();
         stage_seconds = outcome.seconds.clone();
         let rctx = tables::RowCtx {
             meta: &session.meta,
@@ -418,21 +429,17 @@ fn process(ctx: &RunCtx<'_>, f: &Found, id: &str) -> Done {
                 stage: "tables".into(),
                 error: e.to_string(),
                 file: None,
+                pose: None,
             }),
         }
     }
     let meta = session.as_ref().map(|s| &s.meta);
-    if !failures.is_empty() {
+    if !failures.is_empty() || !left_out.is_empty() {
         let sid = meta.map_or(id, |m| m.session_id.as_str());
+        let all: Vec<Failure> = failures.iter().chain(&left_out).cloned().collect();
         rows.insert(
             tables::failures::TABLE.name,
-            tables::failures::rows(
-                sid,
-                meta,
-                &f.dir.display().to_string(),
-                &failures,
-                &provenance,
-            ),
+            tables::failures::rows(sid, meta, &f.dir.display().to_string(), &all, &provenance),
         );
     }
     let date = meta.map_or_else(|| ctx.run_date.clone(), |m| m.recorded_at.utc_date());

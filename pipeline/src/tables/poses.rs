@@ -18,7 +18,8 @@ pub const TABLE: Table = Table {
         session;
         key "pose" I64 "" "the pose index of poses.csv";
         key "used" Bool "" "whether the view was used";
-        col "reason" Str "" "why it was not (board not identified, …)";
+        col "reason" Str "" "why it was not (board not identified, robot pose disagrees, …)";
+        col "reason_stage" Str "" "the kind of the stage that left it out (`circles`, `handeye`)";
         col "rx_rad" F64 "rad" "A_i = T_C←W, the board in the camera frame, from the final model (through the robot when there is one): rotation vector, x";
         col "ry_rad" F64 "rad" "A_i: rotation vector, y";
         col "rz_rad" F64 "rad" "A_i: rotation vector, z";
@@ -29,7 +30,8 @@ pub const TABLE: Table = Table {
         key "circles" I64 "" "circles detected and labelled (the view's inliers)";
         col "stripe_points" I64 "" "stripe centres measured on this pose";
         col "stripe_rms_px" F64 "px" "their RMS distance from the laser plane's line in the image, through the final model";
-        col "stripe_problem" Str "" "why no stripe centres were measured";
+        col "stripe_problem" Str "" "why no stripe centres were measured, or why they were left out of the laser plane";
+        col "stripe_problem_stage" Str "" "the kind of the stage that left them out (`stripe`, `laser_plane`)";
     },
 };
 
@@ -46,7 +48,14 @@ fn rows(ctx: &RowCtx<'_>, value: &Value) -> Result<Vec<Row>> {
             let mut row = Row::session(ctx.meta);
             row.count("pose", p.pose)
                 .set("used", Cell::Bool(Some(p.rejected.is_none())))
-                .set("reason", Cell::Str(p.rejected.clone()));
+                .set(
+                    "reason",
+                    Cell::Str(p.rejected.as_ref().map(|d| d.reason.clone())),
+                )
+                .set(
+                    "reason_stage",
+                    Cell::Str(p.rejected.as_ref().map(|d| d.stage.into())),
+                );
             let values = p.pose_cam_world.map(|a| {
                 let rv = rotvec(&a.rotation);
                 let t = a.translation.vector;
@@ -86,7 +95,14 @@ fn rows(ctx: &RowCtx<'_>, value: &Value) -> Result<Vec<Row>> {
                 },
             )
             .f64("stripe_rms_px", stripe_rms)
-            .set("stripe_problem", Cell::Str(p.stripe_problem.clone()));
+            .set(
+                "stripe_problem",
+                Cell::Str(p.stripe_problem.as_ref().map(|d| d.reason.clone())),
+            )
+            .set(
+                "stripe_problem_stage",
+                Cell::Str(p.stripe_problem.as_ref().map(|d| d.stage.into())),
+            );
             row
         })
         .collect())
