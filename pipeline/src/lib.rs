@@ -9,7 +9,8 @@
 //! - `run`: the runner — archive discovery, sharding, incremental state, the lock, sessions in
 //!   parallel through the graph;
 //! - `tables`: the Parquet tables, hive-partitioned, written atomically;
-//! - `report`, `evaluate`: the JSON document of one calibration, and scoring against truth.
+//! - `report`, `evaluate`: the JSON document of one calibration, and scoring against truth;
+//! - `robustness`: the robustness matrix, the simulator's variations × seeds scored.
 //! - `memory`: the allocator settings of the process (freed image buffers kept for reuse).
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
@@ -23,5 +24,6 @@ pub mod evaluate;
 pub mod exec;
 pub mod memory;
 pub mod report;
+pub mod robustness;
 pub mod run;
 pub mod tables;

@@ -206,7 +206,8 @@ type Misfit = (f64, f64, f64);
 /// centre's distance from the origin circle), mm. Least median of squares over the linear
 /// solutions of three poses (every triple up to 20 poses, a spread of them beyond) finds the X,
 /// Z that a strict majority of poses lie nearest; a pose agrees when its disagreement with the
-/// solution of the agreeing poses is within `max_view_ratio` times their median (and 1 µm).
+/// solution of the agreeing poses is within `max_view_ratio` times their median (and
+/// `floor_mm`, the caller's half pixel on the board; 1 µm at least).
 /// A solution between the agreeing poses and the others, middling near all, is found out by
 /// the triple that holds four poses or more ten times nearer. Without a strict majority,
 /// which poses are right cannot be told: the stage fails naming each pose left out.
@@ -215,8 +216,10 @@ pub fn agreeing(
     cam: &[Iso3],
     ids: &[usize],
     centre_w: Point3<f64>,
+    floor_mm: f64,
     params: &Params,
 ) -> Result<(HandEyeXz, Vec<Option<Dropped>>)> {
+    let floor = floor_mm.max(FLOOR_MM);
     let n = robot.len();
     let all = linear(robot, cam, params);
     if n <= MIN_POSES {
@@ -285,7 +288,7 @@ pub fn agreeing(
     let mut e = errors(&xz);
     let mut typical = median_of(&e, &keep);
     for _ in 0..3 {
-        let tol = (params.max_view_ratio * typical).max(FLOOR_MM);
+        let tol = (params.max_view_ratio * typical).max(floor);
         let next: Vec<bool> = e.iter().map(|x| x.0 <= tol).collect();
         if next == keep || next.iter().filter(|k| **k).count() < MIN_POSES {
             break;
@@ -298,7 +301,7 @@ pub fn agreeing(
     // Between a majority of poses that agree and a minority that do not lies a solution all of
     // them are middling near, which least squares of a majority may prefer. A triple whose
     // solution holds four poses or more ten times nearer than that median is the agreement.
-    let tight = (typical / params.max_view_ratio).max(FLOOR_MM);
+    let tight = (typical / params.max_view_ratio).max(floor);
     let kept = keep.iter().filter(|k| **k).count();
     let nearer = triples
         .iter()
@@ -317,27 +320,24 @@ pub fn agreeing(
         && let Ok(xz_w) = solve_kept(&within)
     {
         let e_w = errors(&xz_w);
-        let tol = (params.max_view_ratio * median_of(&e_w, &within)).max(FLOOR_MM);
-        keep = e_w.iter().map(|x| x.0 <= tol).collect();
-        xz = solve_kept(&keep)?;
-        e = errors(&xz);
-        typical = median_of(&e, &keep);
+        let tol = (params.max_view_ratio * median_of(&e_w, &within)).max(floor);
+        let keep_w: Vec<bool> = e_w.iter().map(|x| x.0 <= tol).collect();
+        // Only a real minority is given up: every pose the switch would leave out must lie
+        // `max_view_ratio` times the majority's own typical misfit off the tighter solution.
+        // (On clean data a triple fits four poses far within the noise by chance, and the
+        // fifth is then only a few times that noise off.)
+        let condemned = (0..n)
+            .filter(|&i| keep[i] && !keep_w[i])
+            .all(|i| e_w[i].0 > params.max_view_ratio * typical.max(floor));
+        if condemned {
+            keep = keep_w;
+            xz = solve_kept(&keep)?;
+            e = errors(&xz);
+            typical = median_of(&e, &keep);
+        }
     }
     let dropped: Vec<Option<Dropped>> = (0..n)
-        .map(|i| {
-            (!keep[i]).then(|| {
-                Dropped::new(
-                    HandEye::KIND,
-                    format!(
-                        "its robot pose disagrees with its board image: X and Z from the other poses put the board {:.2} mm and {:.3}° from where the image sees it, {:.0}× their typical {:.3} mm (at the board's corner): is the board image another pose's, or the robot pose wrong?",
-                        e[i].1,
-                        e[i].2.to_degrees(),
-                        e[i].0 / typical.max(FLOOR_MM),
-                        typical
-                    ),
-                )
-            })
-        })
+        .map(|i| (!keep[i]).then(|| disagrees(&e[i], typical, floor)))
         .collect();
     let left = keep.iter().filter(|k| **k).count();
     if 2 * left <= n {
@@ -350,6 +350,20 @@ pub fn agreeing(
         )));
     }
     Ok((xz, dropped))
+}
+
+/// Why a pose whose misfit is `e` was left out, against the agreeing poses' `typical`.
+fn disagrees(e: &Misfit, typical: f64, floor: f64) -> Dropped {
+    Dropped::new(
+        HandEye::KIND,
+        format!(
+            "its robot pose disagrees with its board image: X and Z from the other poses put the board {:.2} mm and {:.3}° from where the image sees it, {:.0}× their typical {:.3} mm (at the board's corner): is the board image another pose's, or the robot pose wrong?",
+            e.1,
+            e.2.to_degrees(),
+            e.0 / typical.max(floor),
+            typical
+        ),
+    )
 }
 
 /// Pose-space refinement of X and Z, for robots whose pose errors dwarf the image noise: the
@@ -504,7 +518,18 @@ pub fn solve(
     params: &Params,
 ) -> Result<Output> {
     let ids: Vec<usize> = views.iter().map(|v| v.pose).collect();
-    let (linear, dropped) = agreeing(robot, poses, &ids, board_centre_mm, params)?;
+    // Below half a pixel's footprint on the board no pose is told off: a few poses fit
+    // each other to far within their noise by chance (three of them exactly).
+    let k = camera.intrinsics;
+    let mut depths: Vec<f64> = poses
+        .iter()
+        .map(|p| (p * board_centre_mm).z.abs())
+        .collect();
+    depths.sort_by(f64::total_cmp);
+    let floor_mm = depths
+        .get(depths.len() / 2)
+        .map_or(0.0, |d| 0.5 * d / k.fu.max(k.fv));
+    let (linear, dropped) = agreeing(robot, poses, &ids, board_centre_mm, floor_mm, params)?;
     let kept = |i: &usize| dropped[*i].is_none();
     let views: Vec<ViewObs> = (0..views.len())
         .filter(kept)

@@ -111,32 +111,7 @@ pub fn calibration(session_id: &str, s: &Inputs<'_>, params: &Params) -> Result<
         (Some(r), Some(h)) => (Some(r.for_views(views, JointRefine::KIND)?), Some(h)),
         _ => (None, None),
     };
-    // What became of each pose before the model sees them; too many left out is a failure.
-    let mut poses = s.views.poses.clone();
-    let mut stripe_images = 0;
-    for (v, p) in poses
-        .iter_mut()
-        .filter(|p| p.rejected.is_none())
-        .enumerate()
-    {
-        if let Some(why) = left_out(v) {
-            p.rejected = Some(why);
-            continue;
-        }
-        match s.stripes.and_then(|st| st.by_index.get(&p.pose)) {
-            Some(Ok(c)) => {
-                stripe_images += 1;
-                p.stripe_points = c.len();
-                p.stripe_problem = s.plane.and_then(|f| f.dropped.get(v).cloned().flatten());
-            }
-            Some(Err(e)) => {
-                stripe_images += 1;
-                p.stripe_problem = Some(e.clone());
-            }
-            None => {}
-        }
-    }
-    check_enough(&poses, s.plane.is_some().then_some(stripe_images))?;
+    let mut poses = mark_poses(s, &left_out)?;
     let kinematics = params.kinematics != KinematicsModel::Off;
     let joints = s
         .robot
@@ -325,6 +300,40 @@ fn kinematic(
         encoder_sigma_deg: Some(ps.encoder_sigma_deg),
     });
     Ok(bench)
+}
+
+/// What became of each pose before the model sees it: left out by `handeye` (`left_out`, by
+/// view), its stripe's count, or why its stripe was left out. Too many left out is a failure.
+fn mark_poses(
+    s: &Inputs<'_>,
+    left_out: &dyn Fn(usize) -> Option<Dropped>,
+) -> Result<Vec<PoseResult>> {
+    let mut poses = s.views.poses.clone();
+    let mut stripe_images = 0;
+    for (v, p) in poses
+        .iter_mut()
+        .filter(|p| p.rejected.is_none())
+        .enumerate()
+    {
+        if let Some(why) = left_out(v) {
+            p.rejected = Some(why);
+            continue;
+        }
+        match s.stripes.and_then(|st| st.by_index.get(&p.pose)) {
+            Some(Ok(c)) => {
+                stripe_images += 1;
+                p.stripe_points = c.len();
+                p.stripe_problem = s.plane.and_then(|f| f.dropped.get(v).cloned().flatten());
+            }
+            Some(Err(e)) => {
+                stripe_images += 1;
+                p.stripe_problem = Some(e.clone());
+            }
+            None => {}
+        }
+    }
+    check_enough(&poses, s.plane.is_some().then_some(stripe_images))?;
+    Ok(poses)
 }
 
 /// A session degrades per pose, but not past half: when as many poses are left out as kept

@@ -411,7 +411,8 @@ fn handeye_leaves_out_a_pose_that_disagrees() {
     let p = handeye::Params::default();
     let mut wrong = robot.clone();
     wrong[6] = robot[2];
-    let ((x, z), dropped) = handeye::agreeing(&wrong, &poses, &ids, centre, &p).expect("agrees");
+    let ((x, z), dropped) =
+        handeye::agreeing(&wrong, &poses, &ids, centre, 0.0, &p).expect("agrees");
     for (v, why) in dropped.iter().enumerate() {
         assert_eq!(why.is_some(), v == 6, "view {v}: {why:?}");
     }
@@ -433,7 +434,7 @@ fn handeye_leaves_out_a_pose_that_disagrees() {
             Vector3::new(5.0, -f, 2.0),
         );
     }
-    let e = handeye::agreeing(&half, &poses, &ids, centre, &p).expect_err("half broken");
+    let e = handeye::agreeing(&half, &poses, &ids, centre, 0.0, &p).expect_err("half broken");
     assert!(e.to_string().contains("too few to tell"), "{e}");
     // Noisy robot poses, 12 seeds.
     for seed in 0..12 {
@@ -446,7 +447,8 @@ fn handeye_leaves_out_a_pose_that_disagrees() {
                 t * iso_from_rotvec(rot, dt)
             })
             .collect();
-        let (_, dropped) = handeye::agreeing(&noisy, &poses, &ids, centre, &p).expect("agrees");
+        let (_, dropped) =
+            handeye::agreeing(&noisy, &poses, &ids, centre, 0.0, &p).expect("agrees");
         assert!(
             dropped.iter().all(Option::is_none),
             "seed {seed}: {dropped:?}"

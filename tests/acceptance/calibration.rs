@@ -110,7 +110,7 @@ fn board_out_of_view_and_laser_off_are_refused_with_the_reason() {
     let e = calibrate(&blank, Overrides::default()).expect_err("no board");
     let msg = e.error;
     assert!(
-        msg.contains("identified in 0 of 8 views") && msg.contains("pose 0:"),
+        msg.contains("identified in 0 of 8 views") && msg.contains("pose 0 (circles):"),
         "{msg}"
     );
     assert_eq!(
@@ -221,4 +221,27 @@ fn a_noisy_robot_keeps_the_camera_and_plane_from_the_images() {
         matches!(calibrated.scan, Some(Ok(_))),
         "the sphere is measured"
     );
+}
+
+/// The same session calibrates to the same bytes, run after run: nothing may depend on a hash
+/// map's per-process order (the circle lattice's iteration order once moved `wide`'s fu by
+/// 0.13 sd between two runs of one session).
+#[test]
+fn one_session_calibrates_to_the_same_bytes_every_time() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let cell = Cell::preset("wide").expect("preset");
+    let mut opts = Options::new(1);
+    opts.poses = 6;
+    opts.scan_frames = 0;
+    let dir = write_session(&cell, &opts, tmp.path()).expect("simulates");
+    let session = Session::read(&dir).expect("reads");
+    let (_, plan) = robocal::calibrate::plan(None, &Overrides::default()).expect("plan");
+    let once = || {
+        let cal = robocal::calibrate::run(&plan, &session).expect("calibrates");
+        robocal::report::json(&cal.calibration, None).to_string()
+    };
+    let first = once();
+    for _ in 0..3 {
+        assert!(once() == first, "a second run of the same session differs");
+    }
 }

@@ -8,6 +8,7 @@ mod drift;
 mod faults;
 mod kinematics;
 mod pipeline;
+mod robustness;
 mod shared_data;
 mod stages;
 mod storage;

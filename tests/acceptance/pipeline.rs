@@ -43,7 +43,7 @@ pub fn archive() -> &'static Path {
     })
 }
 
-fn nightly() -> PathBuf {
+pub fn nightly() -> PathBuf {
     repo_root().join("configs/nightly.yaml")
 }
 

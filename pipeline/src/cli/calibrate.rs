@@ -9,6 +9,8 @@ use std::process::ExitCode;
 use robocal_core::geometry::rotvec;
 use robocal_core::session::Session;
 use robocal_core::solve::params::DistortionModel;
+use robocal_stages::vocab::Calibration;
+use robocal_stages::vocab::scan::Scan;
 
 use crate::calibrate::{Overrides, plan, run as calibrate};
 
@@ -89,6 +91,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
+    print_summary(cal, scan);
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The text summary: poses used and left out, camera, X and Z, θ0, plane, sphere, warnings.
+fn print_summary(cal: &Calibration, scan: Option<Result<&Scan, &str>>) {
     let r = &cal.refined;
     let k = r.camera.intrinsics;
     let d = r.camera.distortion;
@@ -202,5 +210,4 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for w in &cal.warnings {
         println!("  warning: {w}");
     }
-    Ok(ExitCode::SUCCESS)
 }

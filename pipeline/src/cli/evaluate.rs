@@ -3,6 +3,12 @@
 //! the mean and RMS error, the Cramér–Rao bound of the joint model at the detector's measured
 //! noise, RMS error / bound, and how honest the reported standard deviations are (mean
 //! normalised squared error; 1 is honest).
+//!
+//! `robocal evaluate --matrix`: the robustness matrix instead ([`crate::robustness`]): the
+//! presets (`--presets`), each plain, with each variation (`--variations`) and with issue 29's
+//! combination, over the seeds; a Markdown table of every parameter's RMS error / bound, the
+//! worst |error| / reported sd, and the poses left out or the refusal. Exit 1 when any session
+//! gave an answer outside 4 of its reported sds.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -32,9 +38,24 @@ pub struct Args {
     /// Keep the simulated sessions here (default: a temporary directory, removed after).
     #[arg(long)]
     pub keep: Option<PathBuf>,
+    /// The robustness matrix: every variation × the seeds, for `--presets`.
+    #[arg(long)]
+    pub matrix: bool,
+    /// The matrix's presets, comma-separated.
+    #[arg(long, default_value = "paper,wide", value_delimiter = ',')]
+    pub presets: Vec<String>,
+    /// The matrix's variations, comma-separated (default: every one).
+    #[arg(long, value_delimiter = ',')]
+    pub variations: Vec<String>,
+    /// Scan frames per session of the matrix.
+    #[arg(long, default_value_t = 20)]
+    pub scan_frames: usize,
 }
 
 pub fn run(a: Args) -> anyhow::Result<ExitCode> {
+    if a.matrix {
+        return matrix(&a);
+    }
     let cell = Cell::preset(&a.preset)?;
     let tmp = tempfile::tempdir()?;
     let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
@@ -67,6 +88,48 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
     }
     print_table(&a.preset, &scores);
     Ok(ExitCode::SUCCESS)
+}
+
+/// `--matrix`: the table on stdout; exit 1 when any case gives a wrong answer.
+fn matrix(a: &Args) -> anyhow::Result<ExitCode> {
+    use crate::robustness::{Size, all_variations, cases, markdown, run};
+    use robocal_datasets::variation::Variation;
+    let variations = if a.variations.is_empty() {
+        all_variations()
+    } else {
+        a.variations
+            .iter()
+            .map(|v| Variation::parse(v))
+            .collect::<Result<_, _>>()?
+    };
+    for p in &a.presets {
+        Cell::preset(p)?;
+    }
+    let tmp = tempfile::tempdir()?;
+    let root = a.keep.clone().unwrap_or_else(|| tmp.path().to_path_buf());
+    let (_, plan) = plan(None, &Overrides::default()).map_err(anyhow::Error::msg)?;
+    let size = Size {
+        seeds: a.seeds,
+        first_seed: a.first_seed,
+        poses: a.poses,
+        scan_frames: a.scan_frames,
+    };
+    let all = cases(&a.presets, &variations);
+    eprintln!(
+        "{} cases × {} seeds, {} poses and {} scan frames a session",
+        all.len(),
+        a.seeds,
+        a.poses,
+        a.scan_frames
+    );
+    let rows = run(&all, size, &plan, &root, a.keep.is_some());
+    print!("{}", markdown(&rows));
+    let honest = rows.iter().all(|r| r.summary().honest());
+    Ok(if honest {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {

@@ -1,6 +1,6 @@
 //! The grid: a lattice grown from a seed blob by its neighbours' steps, and its labels from the markers.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::num::NonZero;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -12,7 +12,7 @@ use robocal_core::solve::homography::{apply, homography};
 use super::{Blob, Params};
 
 /// Lattice coordinates (i, j) → blob index.
-pub(super) type Lattice = HashMap<(i32, i32), usize>;
+pub(super) type Lattice = BTreeMap<(i32, i32), usize>;
 
 pub(super) fn find_lattice(
     blobs: &[Blob],
@@ -114,7 +114,7 @@ pub(super) fn grow(
     nearest: &dyn Fn(Vector2<f64>, usize) -> Vec<(f64, usize)>,
     n_grid: usize,
 ) -> Lattice {
-    let mut lattice: Lattice = HashMap::new();
+    let mut lattice: Lattice = BTreeMap::new();
     let mut taken: HashMap<usize, (i32, i32)> = HashMap::new();
     // Per cell: its local steps along i and j.
     let mut steps: HashMap<(i32, i32), (Vector2<f64>, Vector2<f64>)> = HashMap::new();

@@ -21,7 +21,9 @@
 //! 5. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
 //!    form error PF = range of the radial residuals (after each frame's correction, where 4
 //!    applies), RMS of the residuals; standard deviations of the centre and diameter from the
-//!    fit.
+//!    fit, scaled by the Birge ratio of the frames where they disagree beyond their points'
+//!    noise (a bias of the stripe on the ball that changes from frame to frame), and with the
+//!    calibration's own uncertainty propagated through the scan.
 
 use nalgebra::Point3;
 
@@ -108,6 +110,41 @@ fn figures(
     }
 }
 
+/// How much more the scan frames disagree about the sphere than their points' noise explains:
+/// the Birge ratio √(χ²/(F − 1)) of the frames' mean radial residuals, each against its
+/// standard error σ/√n_f (σ the kept points' RMS residual). About 1 when the points scatter
+/// independently about one sphere; above it when a bias changes from frame to frame (the
+/// stripe's profile skewed by the ball's shading where blur widens it, a second reflection),
+/// which the fit's own standard deviations, computed as if the points were independent, do
+/// not hold. `None` with fewer than 3 frames.
+fn frame_consistency(points: &[Point3<f64>], frame_of: &[usize], sphere: &Fit) -> Option<f64> {
+    let r = sphere.diameter_mm / 2.0;
+    let mut per_frame: std::collections::BTreeMap<usize, (f64, usize)> = Default::default();
+    let mut ss = 0.0;
+    for &k in &sphere.kept {
+        let res = (points.get(k)? - sphere.center_mm).norm() - r;
+        let e = per_frame.entry(*frame_of.get(k)?).or_default();
+        e.0 += res;
+        e.1 += 1;
+        ss += res * res;
+    }
+    let n = sphere.kept.len() as f64;
+    let frames = per_frame.len();
+    if frames < 3 || n < 10.0 {
+        return None;
+    }
+    let var = ss / n;
+    let chi2: f64 = per_frame
+        .values()
+        .map(|&(sum, m)| {
+            let mean = sum / m as f64;
+            mean * mean * m as f64 / var
+        })
+        .sum();
+    // One degree of freedom goes to the radius (the residuals' overall mean is zero).
+    Some((chi2 / (frames - 1) as f64).sqrt())
+}
+
 crate::inputs! {
     /// Input of `sphere_fit`: the scan's points and, for the uncertainty it adds, the
     /// calibration they were measured with.
@@ -189,7 +226,18 @@ pub fn scan(
         }),
         _ => None,
     };
-    let sphere = fit(&all, Some(&seen), certified_mm, params, encoders.as_ref())?;
+    let mut sphere = fit(&all, Some(&seen), certified_mm, params, encoders.as_ref())?;
+    if encoders.is_none() {
+        // Frames that disagree beyond their noise: the fit's sds, which take every point as
+        // independent, are scaled by the Birge ratio (where the encoders are modelled, the
+        // frames' own corrections take that disagreement instead).
+        if let Some(b) = frame_consistency(&all, &frame_of, &sphere).filter(|b| *b > 1.0) {
+            sphere.diameter_sd_mm *= b;
+            for s in &mut sphere.center_sd_mm {
+                *s *= b;
+            }
+        }
+    }
     let scan = Scan {
         frames: cloud.frames,
         frames_without_stripe: cloud.frames_without_stripe.clone(),

@@ -382,22 +382,8 @@ pub(super) fn measure<P: Level>(
         if (c - k as f64).abs() > 1.5 || !held(line, c) {
             continue;
         }
-        let (lo, hi) = (
-            (c - half as f64).floor() as usize,
-            (c + half as f64).ceil() as usize,
-        );
-        if let Some(e) = edge {
-            let touches = (lo.saturating_sub(1)..=(hi + 1).min(len - 1)).any(|q| {
-                let idx = if along_rows {
-                    line * p.w + q
-                } else {
-                    q * p.w + line
-                };
-                e.at(idx)
-            });
-            if touches {
-                continue;
-            }
+        if edge.is_some_and(|e| touches_edge(e, p.w, along_rows, line, c, half, len)) {
+            continue;
         }
         out.push(Profile {
             line,
@@ -424,6 +410,31 @@ pub(super) fn measure<P: Level>(
         pixels: out,
         along_rows,
         width_px: sigma,
+    })
+}
+
+/// Whether the window `c ± half` of line `line` (of `len` pixels, in an image `w` wide), with
+/// a pixel to spare each side, touches a print edge.
+fn touches_edge(
+    e: &PrintEdges<'_>,
+    w: usize,
+    along_rows: bool,
+    line: usize,
+    c: f64,
+    half: usize,
+    len: usize,
+) -> bool {
+    let (lo, hi) = (
+        (c - half as f64).floor() as usize,
+        (c + half as f64).ceil() as usize,
+    );
+    (lo.saturating_sub(1)..=(hi + 1).min(len - 1)).any(|q| {
+        let idx = if along_rows {
+            line * w + q
+        } else {
+            q * w + line
+        };
+        e.at(idx)
     })
 }
 
