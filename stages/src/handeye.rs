@@ -321,20 +321,10 @@ pub fn agreeing(
     {
         let e_w = errors(&xz_w);
         let tol = (params.max_view_ratio * median_of(&e_w, &within)).max(floor);
-        let keep_w: Vec<bool> = e_w.iter().map(|x| x.0 <= tol).collect();
-        // Only a real minority is given up: every pose the switch would leave out must lie
-        // `max_view_ratio` times the majority's own typical misfit off the tighter solution.
-        // (On clean data a triple fits four poses far within the noise by chance, and the
-        // fifth is then only a few times that noise off.)
-        let condemned = (0..n)
-            .filter(|&i| keep[i] && !keep_w[i])
-            .all(|i| e_w[i].0 > params.max_view_ratio * typical.max(floor));
-        if condemned {
-            keep = keep_w;
-            xz = solve_kept(&keep)?;
-            e = errors(&xz);
-            typical = median_of(&e, &keep);
-        }
+        keep = e_w.iter().map(|x| x.0 <= tol).collect();
+        xz = solve_kept(&keep)?;
+        e = errors(&xz);
+        typical = median_of(&e, &keep);
     }
     let dropped: Vec<Option<Dropped>> = (0..n)
         .map(|i| (!keep[i]).then(|| disagrees(&e[i], typical, floor)))
