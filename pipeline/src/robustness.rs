@@ -18,7 +18,7 @@ use robocal_core::session::Session;
 use robocal_core::session::truth::Truth;
 use robocal_datasets::preset::Cell;
 use robocal_datasets::simulate::{Options, write_session};
-use robocal_datasets::variation::{VARIATIONS, Variation, apply_all};
+use robocal_datasets::variation::{Variation, apply_all};
 
 use crate::calibrate::run as calibrate;
 use crate::dag::Plan;
@@ -68,11 +68,6 @@ pub fn cases(presets: &[String], variations: &[Variation]) -> Vec<Case> {
                 .chain(std::iter::once(one(ISSUE_29)))
         })
         .collect()
-}
-
-/// Every variation the simulator has.
-pub fn all_variations() -> Vec<Variation> {
-    VARIATIONS.to_vec()
 }
 
 /// The sessions' size.

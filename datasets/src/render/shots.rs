@@ -67,14 +67,9 @@ pub fn stripe_image(
             } else {
                 1
             };
-            let laser = if world.lit(&h) {
-                h.albedo * world.laser(&h)
-            } else {
-                0.0
-            };
             Sample {
                 ambient: ambient * h.albedo,
-                laser,
+                laser: world.laser_returned(&h),
                 samples,
             }
         }
@@ -110,14 +105,9 @@ pub fn scan_image(
             } else {
                 1
             };
-            let laser = if world.lit(&h) {
-                h.albedo * world.laser(&h)
-            } else {
-                0.0
-            };
             Sample {
                 ambient: ambient * h.albedo,
-                laser,
+                laser: world.laser_returned(&h),
                 samples,
             }
         }

@@ -397,9 +397,19 @@ impl<'a> World<'a> {
         best
     }
 
+    /// The laser light the hit returns: its albedo times the irradiance where the projector
+    /// reaches it, nothing in shadow.
+    pub(super) fn laser_returned(&self, h: &Hit) -> f64 {
+        if self.lit(h) {
+            h.albedo * self.laser(h)
+        } else {
+            0.0
+        }
+    }
+
     /// Whether the projector's light reaches the hit: a ball turned away or in the way, or
     /// the plate in the way of the table behind it, shadows it.
-    pub(super) fn lit(&self, h: &Hit) -> bool {
+    fn lit(&self, h: &Hit) -> bool {
         let to_projector = self.projector_c - h.p_c;
         if h.on == On::Ball && h.normal_c.dot(&to_projector) <= 0.0 {
             return false;
@@ -426,7 +436,7 @@ impl<'a> World<'a> {
     }
 
     /// The laser's irradiance at a lit hit (before its albedo): the sheet, and its ghost.
-    pub(super) fn laser(&self, h: &Hit) -> f64 {
+    fn laser(&self, h: &Hit) -> f64 {
         let cell = self.view.cell;
         let main = sheet(cell, &h.p_c, &h.normal_c, &self.projector_c);
         match cell.look.ghost {

@@ -92,10 +92,10 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
 
 /// `--matrix`: the table on stdout; exit 1 when any case gives a wrong answer.
 fn matrix(a: &Args) -> anyhow::Result<ExitCode> {
-    use crate::robustness::{Size, all_variations, cases, markdown, run};
-    use robocal_datasets::variation::Variation;
+    use crate::robustness::{Size, cases, markdown, run};
+    use robocal_datasets::variation::{VARIATIONS, Variation};
     let variations = if a.variations.is_empty() {
-        all_variations()
+        VARIATIONS.to_vec()
     } else {
         a.variations
             .iter()
