@@ -1,5 +1,5 @@
 //! The calibration as one JSON document, keys and units as in truth.yaml
-//! (SESSION_FORMAT.md), so a result can be scored against any simulator's truth:
+//! (docs/session-format.md), so a result can be scored against any simulator's truth:
 //!
 //! - `intrinsics {fu, fv, u0, v0, k1, k2, p1, p2}` (px; dimensionless), each with `<key>_sd`;
 //! - `hand_eye {rotvec_rad, t_mm}` (X = T_H←C) and `robot_world {rotvec_rad, t_mm}`
@@ -140,6 +140,14 @@ pub fn json(cal: &Calibration, scan: Option<Result<&Scan, &str>>) -> Value {
         m.insert("points".into(), json!(s.inliers));
         m.insert("points_total".into(), json!(s.points));
         m.insert("frames".into(), json!(scan.frames));
+        if let Some(t) = &s.sheet {
+            m.insert("sheet_sigma_mm".into(), json!(t.sigma_mm));
+            m.insert(
+                "sheet_diameter_effect_mm".into(),
+                json!(t.diameter_effect_mm),
+            );
+            m.insert("sheet_centre_effect_mm".into(), json!(t.centre_effect_mm));
+        }
         doc.insert("sphere".into(), Value::Object(m));
     }
     let poses: Vec<Value> = cal

@@ -1,4 +1,4 @@
-//! Stage `cloud`: scan stripe points to the robot base frame (SESSION_FORMAT.md, "Scan
+//! Stage `cloud`: scan stripe points to the robot base frame (docs/session-format.md, "Scan
 //! points"): a stripe pixel's ray through its undistorted normalised point meets the laser
 //! plane in `p_c`, and `p_b = T_i·X·p_c`.
 
@@ -10,10 +10,12 @@ use crate::stage::{Ctx, Stage};
 use crate::vocab::{Calibration, FramePoints, PointCloud, RobotPoses, StripeCentres};
 use crate::{Error, Result};
 
-/// Maps one frame's stripe pixels to the base frame.
+/// Maps one frame's stripe pixels to the base frame; `spread_px2` (one per pixel, or empty)
+/// goes with the points.
 pub fn transform(
     frame: usize,
     pixels: &[Vector2<f64>],
+    spread_px2: &[f64],
     camera: &Camera,
     plane: &Plane,
     hand_eye: &Iso3,
@@ -22,16 +24,22 @@ pub fn transform(
     let t = pose_base_flange * hand_eye;
     let mut base_mm = Vec::with_capacity(pixels.len());
     let mut kept = Vec::with_capacity(pixels.len());
-    for &q in pixels {
+    let mut spread = Vec::with_capacity(spread_px2.len());
+    for (k, &q) in pixels.iter().enumerate() {
         if let Some(p_c) = plane.intersect_ray(&camera.ray(q)?) {
             base_mm.push(t * p_c);
             kept.push(q);
+            spread.extend(spread_px2.get(k).copied());
         }
+    }
+    if spread.len() != kept.len() {
+        spread.clear();
     }
     Ok(FramePoints {
         frame,
         base_mm,
         pixels: kept,
+        spread_px2: spread,
         pose_base_cam: t,
         camera_base_mm: t * Point3::origin(),
         sheet_normal_base: t.rotation * plane.normal,
@@ -118,7 +126,8 @@ pub fn points(
                             stage: Cloud::KIND,
                             reason: format!("scan frame {frame} has no robot pose"),
                         })?;
-                let mut f = transform(frame, pixels, &r.camera, &plane, &hand_eye, &t)?;
+                let spread = centres.spread_px2.get(&frame).map_or(&[][..], |s| &s[..]);
+                let mut f = transform(frame, pixels, spread, &r.camera, &plane, &hand_eye, &t)?;
                 f.joint_axes = robot.joint_axes(frame, correction.as_ref());
                 cloud.points.push(f);
             }

@@ -75,14 +75,7 @@ pub fn crop(cloud: &PointCloud, p: &Params) -> PointCloud {
     };
     let mut out = cloud.clone();
     for f in &mut out.points {
-        let (base_mm, pixels) = f
-            .base_mm
-            .iter()
-            .zip(&f.pixels)
-            .filter(|(q, _)| inside(q))
-            .map(|(q, u)| (*q, *u))
-            .unzip();
-        (f.base_mm, f.pixels) = (base_mm, pixels);
+        f.retain_by(|_, q| inside(q));
     }
     out.points.retain(|f| !f.base_mm.is_empty());
     out

@@ -290,17 +290,14 @@ fn rebuild(cloud: &PointCloud, kept: &Kept) -> std::result::Result<PointCloud, S
     let mut out = cloud.clone();
     let mut used = 0usize;
     for f in &mut out.points {
-        let mut base = Vec::new();
-        let mut pixels = Vec::new();
-        for (k, q) in f.pixels.iter().enumerate() {
-            if let Some(p) = kept.get(&(f.frame, k)) {
-                base.push(*p);
-                pixels.push(*q);
-                used += 1;
-            }
-        }
-        f.base_mm = base;
-        f.pixels = pixels;
+        let frame = f.frame;
+        // The kept points, as the external stage gives them, in the frame's order.
+        let positions: Vec<_> = (0..f.pixels.len())
+            .filter_map(|k| kept.get(&(frame, k)).copied())
+            .collect();
+        f.retain_by(|k, _| kept.contains_key(&(frame, k)));
+        used += positions.len();
+        f.base_mm = positions;
     }
     if used != kept.len() {
         return Err(format!(

@@ -11,6 +11,7 @@ fn frame(frame: usize, z_mm: &[f64]) -> FramePoints {
         frame,
         base_mm: z_mm.iter().map(|&z| Point3::new(1.0, 2.0, z)).collect(),
         pixels: z_mm.iter().map(|&z| Vector2::new(z, 0.0)).collect(),
+        spread_px2: Vec::new(),
         pose_base_cam: Iso3::identity(),
         camera_base_mm: Point3::origin(),
         sheet_normal_base: Vector3::x(),

@@ -27,6 +27,9 @@ pub const TABLE: Table = Table {
         key "points_rejected" I64 "" "points dropped (the table, outliers, grazing angles)";
         key "frames" I64 "" "scan frames";
         key "frames_without_stripe" I64 "" "scan frames where no stripe could be measured";
+        col "sheet_sigma_mm" F64 "mm" "the laser sheet's Gaussian thickness σ, from the scan's profile widths (null where they could not tell it from the blur)";
+        col "sheet_diameter_effect_mm" F64 "mm" "what correcting each point for the sheet's modelled thickness bias would change in the diameter; in `diameter_mm_sd`, not applied";
+        col "sheet_centre_effect_mm" F64 "mm" "the same for the centre (length of the change); in the centre's sds, not applied";
     },
 };
 
@@ -58,6 +61,15 @@ fn rows(ctx: &RowCtx<'_>, value: &Value) -> Result<Vec<Row>> {
         .count("points_used", sp.inliers)
         .count("points_rejected", sp.points.saturating_sub(sp.inliers))
         .count("frames", scan.frames)
-        .count("frames_without_stripe", scan.frames_without_stripe.len());
+        .count("frames_without_stripe", scan.frames_without_stripe.len())
+        .f64("sheet_sigma_mm", sp.sheet.map(|t| t.sigma_mm))
+        .f64(
+            "sheet_diameter_effect_mm",
+            sp.sheet.map(|t| t.diameter_effect_mm),
+        )
+        .f64(
+            "sheet_centre_effect_mm",
+            sp.sheet.map(|t| t.centre_effect_mm),
+        );
     Ok(vec![row])
 }

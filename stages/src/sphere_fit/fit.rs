@@ -5,7 +5,7 @@ use nalgebra::{DMatrix, DVector, Point3, Vector3};
 use robocal_core::solve::lm::{self, Residuals};
 
 use super::encoders::{Encoders, with_encoder_noise};
-use super::{Params, degenerate, figures, rms_of};
+use super::{Params, Seen, degenerate, figures, rms_of, thickness};
 use crate::Result;
 use crate::vocab::scan::Sphere as Fit;
 
@@ -158,15 +158,9 @@ pub(super) fn without_table(
     }
 }
 
-/// The geometry a scan point was measured with (base frame).
-#[derive(Debug, Clone, Copy)]
-pub struct Seen {
-    pub camera_mm: Point3<f64>,
-    pub sheet_normal: Vector3<f64>,
-}
-
 /// Fits the sphere; `certified_mm` is the reference diameter when the session has one,
-/// `seen` (one per point) enables the geometry cut, and `encoders` models the frames'
+/// `seen` (one per point) enables the geometry cut and the sheet's thickness correction
+/// (`params.sheet_thickness`, see [`super::thickness`]), and `encoders` models the frames'
 /// reading errors in the last fit.
 pub fn fit(
     points: &[Point3<f64>],
@@ -176,11 +170,56 @@ pub fn fit(
     encoders: Option<&Encoders<'_>>,
 ) -> Result<Fit> {
     let (f, pool) = fit_cut(points, seen, certified_mm, params)?;
+    // The sheet's thickness: what its modelled bias would do to the fit, as an uncertainty
+    // (see `thickness` for why it is not a correction).
+    let effect = seen.filter(|_| params.sheet_thickness).and_then(|seen| {
+        let r = f.diameter_mm / 2.0;
+        let (moved, t) = thickness::moved(points, seen, &f.kept, &f.center_mm, r)?;
+        let sub: Vec<Point3<f64>> = pool.iter().map(|&k| moved[k]).collect();
+        let g = refine_from(&sub, certified_mm, params, (f.center_mm, r)).ok()?;
+        Some(Effect {
+            diameter_mm: g.diameter_mm - f.diameter_mm,
+            centre_mm: g.center_mm - f.center_mm,
+            sigma_mm: t.sigma2_mm2.sqrt(),
+        })
+    });
+    let f = match &effect {
+        Some(e) => e.applied(f),
+        None => f,
+    };
     match encoders {
-        Some(e) if e.sigma_deg > 0.0 => {
-            with_encoder_noise(points, f, &pool, certified_mm, params, e)
+        Some(enc) if enc.sigma_deg > 0.0 => {
+            let g = with_encoder_noise(points, f, &pool, certified_mm, params, enc)?;
+            Ok(match &effect {
+                Some(e) => e.applied(g),
+                None => g,
+            })
         }
         _ => Ok(f),
+    }
+}
+
+/// What correcting each point for the sheet's modelled thickness bias would change in the fit.
+struct Effect {
+    diameter_mm: f64,
+    centre_mm: Vector3<f64>,
+    sigma_mm: f64,
+}
+
+impl Effect {
+    /// The fit `g` with the effect added to its standard deviations (as a standard
+    /// uncertainty equal to the whole effect: `thickness` says why) and recorded.
+    fn applied(&self, mut g: Fit) -> Fit {
+        g.diameter_sd_mm = g.diameter_sd_mm.hypot(self.diameter_mm);
+        for k in 0..3 {
+            g.center_sd_mm[k] = g.center_sd_mm[k].hypot(self.centre_mm[k]);
+        }
+        g.sheet = Some(crate::vocab::scan::SheetCorrection {
+            sigma_mm: self.sigma_mm,
+            diameter_effect_mm: self.diameter_mm,
+            centre_effect_mm: self.centre_mm.norm(),
+        });
+        g
     }
 }
 

@@ -12,20 +12,27 @@
 //!    sees the surface at a grazing angle, the stripe's profile is stretched and skewed by the
 //!    curvature (its light falls off with the cosine of incidence across its width), and its
 //!    centre no longer marks the sheet's centre: such points are dropped, and the fit repeated.
-//! 4. **The encoders' noise** (when the calibration estimated it, and the frames have joint
+//! 4. **The sheet's thickness.** A sheet of finite thickness draws its stripe on a ball a few
+//!    hundredths of a pixel inside the centre line, always to the same side: the points lie
+//!    about 1.7 σ²/R inside the surface and more (σ the sheet's Gaussian thickness). σ is
+//!    measured from the profiles' widths; what correcting each point for its modelled bias
+//!    would change in the fit is added to the diameter's and centre's standard deviations, not
+//!    applied (`thickness`: the model's mean bias is the measured one, its pattern over the
+//!    ball is not).
+//! 5. **The encoders' noise** (when the calibration estimated it, and the frames have joint
 //!    readings): each frame's readings are off by their own small errors, which move all of
 //!    that frame's points together, by about 0.04 mm at 0.005° on the HP3. The plain fit takes
 //!    that for independent point noise: its diameter scatters by several hundredths of a mm and
 //!    its sds are several times too small. The last fit has each frame's six reading errors as
 //!    unknowns under that prior (eliminated frame by frame), and is trimmed again.
-//! 5. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
-//!    form error PF = range of the radial residuals (after each frame's correction, where 4
+//! 6. **Figures** (ISO 10360-style, VDI/VDE 2634): size error PS = fitted − certified diameter,
+//!    form error PF = range of the radial residuals (after each frame's correction, where 5
 //!    applies), RMS of the residuals; standard deviations of the centre and diameter from the
 //!    fit, scaled by the Birge ratio of the frames where they disagree beyond their points'
 //!    noise (a bias of the stripe on the ball that changes from frame to frame), and with the
 //!    calibration's own uncertainty propagated through the scan.
 
-use nalgebra::Point3;
+use nalgebra::{Point3, Vector3};
 
 use crate::stage::{Ctx, Stage};
 use crate::vocab::scan::Sphere as Fit;
@@ -34,9 +41,10 @@ use crate::{Error, Result};
 
 mod encoders;
 mod fit;
+mod thickness;
 mod uncertainty;
 pub use encoders::Encoders;
-pub use fit::{Seen, algebraic, fit};
+pub use fit::{algebraic, fit};
 use uncertainty::with_calibration_uncertainty;
 
 /// Parameters of `sphere_fit`.
@@ -56,6 +64,9 @@ pub struct Params {
     pub min_sheet_angle_deg: f64,
     /// Largest angle between the viewing ray and the surface normal at a kept point, degrees.
     pub max_view_angle_deg: f64,
+    /// Correct the points for the laser sheet's thickness on the ball (measured from the
+    /// stripe profiles' widths; see the module docs).
+    pub sheet_thickness: bool,
 }
 
 impl Default for Params {
@@ -67,8 +78,22 @@ impl Default for Params {
             diameter_tolerance: 0.1,
             min_sheet_angle_deg: 45.0,
             max_view_angle_deg: 80.0,
+            sheet_thickness: true,
         }
     }
+}
+
+/// The geometry a scan point was measured with (base frame), and its stripe profile's spread.
+#[derive(Debug, Clone, Copy)]
+pub struct Seen {
+    pub camera_mm: Point3<f64>,
+    pub sheet_normal: Vector3<f64>,
+    /// The camera's rotation, base → camera frame, and its focal lengths (px): the local scale
+    /// of the image the sheet's thickness model needs.
+    pub rot_cam_base: nalgebra::UnitQuaternion<f64>,
+    pub focal_px: [f64; 2],
+    /// The profile's variance across the stripe, px² (NaN where not measured).
+    pub spread_px2: f64,
 }
 
 fn degenerate(reason: impl Into<String>) -> Error {
@@ -107,6 +132,7 @@ fn figures(
         inliers: kept.len(),
         kept,
         points,
+        sheet: None,
     }
 }
 
@@ -192,6 +218,12 @@ pub fn scan(
         .iter()
         .flat_map(|p| p.base_mm.iter().copied())
         .collect();
+    // The camera's focal lengths (px), for the sheet's thickness model; a scan without a
+    // calibration is fitted without it.
+    let focal_px = calibration.map_or([f64::NAN; 2], |c| {
+        let k = &c.refined.camera.intrinsics;
+        [k.fu, k.fv]
+    });
     let seen: Vec<Seen> = cloud
         .points
         .iter()
@@ -200,11 +232,25 @@ pub fn scan(
                 Seen {
                     camera_mm: f.camera_base_mm,
                     sheet_normal: f.sheet_normal_base,
+                    rot_cam_base: f.pose_base_cam.rotation.inverse(),
+                    focal_px,
+                    spread_px2: f64::NAN,
                 },
                 f.base_mm.len(),
             )
         })
         .collect();
+    // Each point's spread, where the stripe stage measured it.
+    let mut seen = seen;
+    let mut k = 0;
+    for f in &cloud.points {
+        if f.spread_px2.len() == f.base_mm.len() {
+            for (s, &v) in seen[k..k + f.base_mm.len()].iter_mut().zip(&f.spread_px2) {
+                s.spread_px2 = v;
+            }
+        }
+        k += f.base_mm.len();
+    }
     // The encoders' noise, as the calibration estimated it, moves each frame's points
     // together; with the frames' joint axes the fit models it.
     let sigma_deg = calibration

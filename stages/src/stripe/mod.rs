@@ -78,6 +78,9 @@ impl Default for Params {
 #[derive(Debug, Clone, Default)]
 pub struct Centres {
     pub pixels: Vec<Vector2<f64>>,
+    /// Each centre's profile variance across the stripe (px²): the sheet's thickness as the
+    /// camera sees it, with the optics' blur and the pixel's width.
+    pub spread_px2: Vec<f64>,
     /// Profiles measured along rows (true) or columns.
     pub along_rows: bool,
     /// Estimated profile width (Gaussian sigma), pixels.
@@ -228,6 +231,8 @@ pub fn extract_on_board(
     )?;
     if mask.is_some() {
         centres.pixels = board::on_one_line(&centres.pixels, along_rows, params.line_tolerance_px)?;
+        // The board's centres are kept by line, not by profile: no spread goes with them.
+        centres.spread_px2.clear();
     }
     Ok(centres)
 }
@@ -428,7 +433,7 @@ pub fn measure_images(
         .unwrap_or(true);
     type PerImage = (
         usize,
-        std::result::Result<Vec<Vector2<f64>>, Dropped>,
+        std::result::Result<(Vec<Vector2<f64>>, Vec<f64>), Dropped>,
         Vec<String>,
     );
     let dropped = |reason: String| Dropped::new(Stripe::KIND, reason);
@@ -467,11 +472,11 @@ pub fn measure_images(
                         None => None,
                     };
                     extract_on_board(&img, &board_img, mask, params)
-                        .map(|c| c.pixels)
+                        .map(|c| (c.pixels, c.spread_px2))
                         .map_err(dropped)
                 }
                 None => extract_scan(&img, along_rows, params)
-                    .map(|c| c.pixels)
+                    .map(|c| (c.pixels, c.spread_px2))
                     .map_err(dropped),
             });
             (*index, centres, warnings)
@@ -480,6 +485,12 @@ pub fn measure_images(
     let mut out = StripeCentres::default();
     for (index, centres, warnings) in per_image {
         add_warnings(&mut out.warnings, warnings);
+        let centres = centres.map(|(pixels, spread)| {
+            if !spread.is_empty() {
+                out.spread_px2.insert(index, spread);
+            }
+            pixels
+        });
         out.by_index.insert(index, centres);
     }
     out

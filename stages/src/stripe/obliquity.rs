@@ -2,13 +2,16 @@
 
 use super::{percentile, percentile_in};
 
-/// One measured profile: its line, centre along the line, mass and variance (px²).
+/// One measured profile: its line, centre along the line, mass and variance (px²) along the
+/// line, and its variance across the stripe (along its normal: `var·cos²φ` once the stripe's
+/// slope is known, `var` until then).
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Profile {
     pub(super) line: usize,
     pub(super) centre: f64,
     pub(super) mass: f64,
     pub(super) var: f64,
+    pub(super) normal_var: f64,
 }
 
 /// Removes the bias of centres measured along lines that cross the stripe obliquely.
@@ -123,6 +126,7 @@ pub(super) fn correct_obliquity(profiles: &[Profile], max_obliquity_deg: f64) ->
         let shift = 1.5 * f.curv * (1.0 - cos2) * sigma_n2 + f.slope * sigma_n2 * f.dlna;
         out.push(Profile {
             centre: p.centre - shift,
+            normal_var: p.var * cos2,
             ..*p
         });
     }

@@ -390,16 +390,15 @@ pub(super) fn measure<P: Level>(
             centre: c,
             mass,
             var,
+            normal_var: var,
         });
     }
-    // On the flat board the stripe is straight and its brightness steps at every circle, which
-    // the smooth model of the correction does not describe: only scan profiles are corrected.
+    // Scan profiles only: the board's brightness steps at each circle, unlike the model's.
     let out = if params.oblique_correction && local_background.is_some() {
         correct_obliquity(&out, params.max_obliquity_deg)
     } else {
         out
     };
-    let out: Vec<Vector2<f64>> = out.into_iter().map(|q| pixel(q.line, q.centre)).collect();
     if out.len() < 10 {
         return Err(format!(
             "only {} stripe profiles could be measured (laser off, or the stripe off the board?)",
@@ -407,7 +406,8 @@ pub(super) fn measure<P: Level>(
         ));
     }
     Ok(Centres {
-        pixels: out,
+        pixels: out.iter().map(|q| pixel(q.line, q.centre)).collect(),
+        spread_px2: out.iter().map(|q| q.normal_var).collect(),
         along_rows,
         width_px: sigma,
     })

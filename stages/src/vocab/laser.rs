@@ -12,6 +12,9 @@ use super::views::Dropped;
 #[derive(Debug, Clone, Default)]
 pub struct StripeCentres {
     pub by_index: BTreeMap<usize, std::result::Result<Vec<Vector2<f64>>, Dropped>>,
+    /// Where the stripe stage measured them (scan frames): each centre's profile variance
+    /// across the stripe, px², in the order of its centres.
+    pub spread_px2: BTreeMap<usize, Vec<f64>>,
     pub warnings: Vec<String>,
 }
 

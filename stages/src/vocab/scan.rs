@@ -13,6 +13,8 @@ pub struct FramePoints {
     pub base_mm: Vec<Point3<f64>>,
     /// The stripe pixel of each point.
     pub pixels: Vec<Vector2<f64>>,
+    /// Each point's stripe profile variance across the stripe, px² (empty when not measured).
+    pub spread_px2: Vec<f64>,
     /// T_B←C of the frame (T_i·X).
     pub pose_base_cam: Iso3,
     /// Where the camera was (base frame, mm) and the laser plane's normal in the base frame:
@@ -23,6 +25,27 @@ pub struct FramePoints {
     /// [`robocal_core::kinematics::DhChain::joint_axes`] gives them: how the frame's points
     /// move with its encoder readings. `None` when the session gives flange poses, not readings.
     pub joint_axes: Option<[(Vector3<f64>, Vector3<f64>); 6]>,
+}
+
+impl FramePoints {
+    /// Keeps the points `keep` (given each point's index and position) holds, with their
+    /// pixels and spreads.
+    pub fn retain_by(&mut self, mut keep: impl FnMut(usize, &Point3<f64>) -> bool) {
+        let held: Vec<bool> = self
+            .base_mm
+            .iter()
+            .enumerate()
+            .map(|(k, p)| keep(k, p))
+            .collect();
+        let mut k = 0;
+        self.base_mm.retain(|_| (held[k], k += 1).0);
+        k = 0;
+        self.pixels
+            .retain(|_| (held.get(k) == Some(&true), k += 1).0);
+        k = 0;
+        self.spread_px2
+            .retain(|_| (held.get(k) == Some(&true), k += 1).0);
+    }
 }
 
 /// The scan's points in the base frame, frame by frame.
@@ -49,6 +72,20 @@ pub struct Sphere {
     pub points: usize,
     /// Indices (into the points given to the fit) of the points the fit kept.
     pub kept: Vec<usize>,
+    /// The laser sheet's thickness and its effect, where the fit measured it.
+    pub sheet: Option<SheetCorrection>,
+}
+
+/// The laser sheet's thickness on the ball (`sphere_fit`'s module docs): measured, and what
+/// its modelled bias would change in the fit, which the standard deviations include.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SheetCorrection {
+    /// The sheet's Gaussian σ across its plane, mm, as the scan's profile widths give it.
+    pub sigma_mm: f64,
+    /// What correcting each point for it would change in the diameter, mm, and the centre
+    /// (the length of the change), mm.
+    pub diameter_effect_mm: f64,
+    pub centre_effect_mm: f64,
 }
 
 /// The scan of the reference sphere.
