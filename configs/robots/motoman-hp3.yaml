@@ -1,5 +1,5 @@
 # MOTOMAN HP3, the robot of Li, Wu, Ma, Xu (2009), Table 1, in the session format's
-# standard Denavit-Hartenberg convention (SESSION_FORMAT.md):
+# standard Denavit-Hartenberg convention (docs/session-format.md):
 #   A_i = RotZ(theta_i) * TransZ(d_i) * TransX(a_i) * RotX(alpha_i),  theta_i = encoder_i - theta0_i
 #   T_base<-flange = A_1 * ... * A_6
 # Lengths in mm, angles in degrees. This is the same block a session.yaml carries under `robot:`.

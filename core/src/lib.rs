@@ -22,7 +22,7 @@
 //! - **Laser plane** `n·p_c + d = 0` in the camera frame, `|n| = 1`, `d < 0` in front of the
 //!   camera ([`geometry::Plane`]).
 //!
-//! The contract for recorded sessions is `../shared/SESSION_FORMAT.md` (robocal-session/1);
+//! The contract for recorded sessions is docs/session-format.md (robocal-session/1);
 //! [`session`] implements it.
 //!
 //! # Layout

@@ -1,5 +1,5 @@
 //! The measurement model of a scan point: its stripe pixel's ray through the undistorted
-//! normalised point meets the laser plane in `p_c`, and `p_b = T_i·X·p_c` (SESSION_FORMAT.md,
+//! normalised point meets the laser plane in `p_c`, and `p_b = T_i·X·p_c` (docs/session-format.md,
 //! "Scan points"); with its derivatives by the calibration θ (camera, X, plane), in closed
 //! form, for the sphere's uncertainty.
 

@@ -1,4 +1,4 @@
-//! The session reader against SESSION_FORMAT.md: a valid session of each kind, then a table of
+//! The session reader against docs/session-format.md: a valid session of each kind, then a table of
 //! malformed cases, each with the exact message(s) the reader must give.
 
 use std::fs;

@@ -402,7 +402,7 @@ fn views_are_well_spread_and_see_the_front() {
     for cell in cells() {
         let vs = views(&cell, 8, 3);
         for (i, a) in vs.iter().enumerate() {
-            // SESSION_FORMAT.md: the camera centre has z_w < 0 and t_z > 0 (no mirrored board).
+            // docs/session-format.md: the camera centre has z_w < 0 and t_z > 0 (no mirrored board).
             let c_w = a.inverse().translation.vector;
             assert!(
                 c_w.z < 0.0 && a.translation.vector.z > 0.0,

@@ -53,7 +53,7 @@ fn joint_sessions_pass_the_reader_and_agree_with_truth() {
     let truth = Truth::read(&dir.join("truth.yaml")).expect("truth passes its reader");
     let (x, z) = (truth.hand_eye.expect("X"), truth.robot_world.expect("Z"));
     // With the true θ0 (written + error), Z = T_i·X·A_i must put the camera in front of the
-    // board: camera centre z_w < 0 (SESSION_FORMAT.md: no mirrored boards).
+    // board: camera centre z_w < 0 (docs/session-format.md: no mirrored boards).
     let chain = s.meta.robot.as_ref().and_then(|r| r.dh).expect("dh");
     let chain_true = chain.with_theta0_offsets(&truth.theta0_error_deg.expect("theta0"));
     for p in &s.poses {

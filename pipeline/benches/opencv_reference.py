@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The OpenCV-Python reference pipeline that issue 6's 20 × target is measured against.
 
-One `robocal-session/1` session (SESSION_FORMAT.md), calibrated the way a careful
+One `robocal-session/1` session (docs/session-format.md), calibrated the way a careful
 OpenCV/NumPy/SciPy user would: `findCirclesGrid` on every board image (the marker circles
 fix its orientation), `calibrateCamera` (k1, k2, p1, p2; k3 fixed at 0), the stripe of each
 pose in NumPy (ambient removed by the median ratio, a centroid around each profile's peak),

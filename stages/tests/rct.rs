@@ -1,4 +1,4 @@
-//! The real eye-in-hand session ../shared/datasets/rct-circlegrid-10x10: a cluttered scene,
+//! The real eye-in-hand session datasets/real/rct-circlegrid-10x10: a cluttered scene,
 //! a consumer camera, flange poses from a real robot.
 
 use std::path::PathBuf;
@@ -8,7 +8,7 @@ use robocal_core::session::Session;
 use robocal_stages::circles::{self, Circle};
 
 pub fn dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/datasets/rct-circlegrid-10x10")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../datasets/real/rct-circlegrid-10x10")
 }
 
 pub fn detect_all() -> (Session, Vec<Result<Vec<Circle>, String>>) {

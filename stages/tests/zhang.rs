@@ -1,4 +1,4 @@
-//! Zhang's own data (MSR-TR-98-71, ../shared/datasets/zhang-msr): from his corner
+//! Zhang's own data (MSR-TR-98-71, datasets/real/zhang-msr): from his corner
 //! correspondences, our estimator must land on his published camera.
 
 use std::path::PathBuf;
@@ -9,17 +9,13 @@ use robocal_core::solve::params::DistortionModel;
 use robocal_stages::intrinsics::{self, Params};
 
 fn dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/datasets/zhang-msr")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../datasets/real/zhang-msr")
 }
 
 fn numbers(name: &str) -> Vec<f64> {
     let path = dir().join(name);
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-        panic!(
-            "{}: {e} (the shared datasets must sit at ../shared)",
-            path.display()
-        )
-    });
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (the repository's datasets/real)", path.display()));
     text.split_whitespace()
         .map(|t| {
             t.parse::<f64>()

@@ -403,3 +403,47 @@ fn no_source_file_is_longer_than_1000_lines_nor_a_library_function_than_150() {
     }
     assert!(long.is_empty(), "{}", long.join("\n"));
 }
+
+/// The repository's own text files (sources, docs, configs, CI), without build output.
+fn text_files(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).expect("a directory").flatten() {
+        let p = e.path();
+        let name = e.file_name();
+        if name == "target" || name == ".git" {
+            continue;
+        }
+        if p.is_dir() {
+            text_files(&p, out);
+        } else if p.extension().is_some_and(|x| {
+            ["rs", "md", "toml", "yaml", "yml", "py", "sh", "json"].contains(&&*x.to_string_lossy())
+        }) || name == "run"
+        {
+            out.push(p);
+        }
+    }
+}
+
+/// A clone of the repository alone builds and passes its tests: nothing reads or points to a
+/// folder beside it (the project began beside a folder `shared`; its contract is now
+/// docs/session-format.md and its real data datasets/real).
+#[test]
+fn nothing_refers_to_a_folder_beside_the_repository() {
+    let root = robocal_acceptance::repo_root();
+    let mut files = Vec::new();
+    text_files(&root, &mut files);
+    assert!(files.len() > 100, "{} files", files.len());
+    // Spelled in pieces, so that this file does not name the folder itself.
+    let shared = ["..", "shared"].join("/");
+    let format = ["SESSION_FORMAT", "md"].join(".");
+    let beside = [shared.as_str(), format.as_str()];
+    let offending: Vec<String> = files
+        .iter()
+        .filter_map(|p| {
+            let text = std::fs::read_to_string(p).ok()?;
+            let hit = beside.iter().find(|b| text.contains(*b))?;
+            Some(format!("{}: {hit}", p.display()))
+        })
+        .collect();
+    assert!(offending.is_empty(), "{offending:#?}");
+    assert!(root.join("docs/session-format.md").is_file());
+}

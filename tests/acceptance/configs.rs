@@ -14,7 +14,7 @@ fn the_hp3_table_is_the_papers() {
         .iter()
         .map(|r| [r.theta0_deg, r.alpha_deg, r.a_mm, r.d_mm])
         .collect();
-    // SESSION_FORMAT.md's example, which is the paper's Table 1.
+    // docs/session-format.md's example, which is the paper's Table 1.
     assert_eq!(
         table,
         vec![

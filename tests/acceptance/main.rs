@@ -8,8 +8,8 @@ mod drift;
 mod faults;
 mod kinematics;
 mod pipeline;
+mod real_data;
 mod robustness;
-mod shared_data;
 mod stages;
 mod storage;
 

@@ -1,11 +1,11 @@
-//! The real third-party session in ../shared passes the reader.
+//! The real third-party session in datasets/real passes the reader.
 
-use robocal_acceptance::shared;
+use robocal_acceptance::real_data;
 use robocal_core::session::{RobotColumns, Session};
 
 #[test]
 fn rct_circlegrid_session_reads() {
-    let dir = shared().join("datasets/rct-circlegrid-10x10");
+    let dir = real_data().join("rct-circlegrid-10x10");
     let s = Session::read(&dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(s.robot_columns, RobotColumns::Flange);
     assert_eq!(s.poses.len(), 15);
@@ -18,7 +18,7 @@ fn rct_circlegrid_session_reads() {
 
 #[test]
 fn rct_circlegrid_session_calibrates_from_the_command_line() {
-    let dir = shared().join("datasets/rct-circlegrid-10x10");
+    let dir = real_data().join("rct-circlegrid-10x10");
     let path = dir.to_str().expect("utf-8 path");
     assert_eq!(
         crate::robocal(&["calibrate", path]),
@@ -41,7 +41,7 @@ fn rct_circlegrid_session_calibrates_from_the_command_line() {
 fn rct_circlegrid_session_runs_through_the_nightly_pipeline() {
     use polars::prelude::*;
     // The real session as a one-session archive; the archive is only read.
-    let archive = shared().join("datasets/rct-circlegrid-10x10");
+    let archive = real_data().join("rct-circlegrid-10x10");
     let out = tempfile::tempdir().expect("tmp");
     let config = robocal_acceptance::repo_root().join("configs/nightly.yaml");
     assert_eq!(
@@ -85,7 +85,7 @@ fn rct_circlegrid_session_runs_through_the_nightly_pipeline() {
 #[test]
 fn rct_circlegrid_session_refines_x_and_z_against_a_real_robot() {
     use robocal_core::geometry::pose_difference;
-    let dir = shared().join("datasets/rct-circlegrid-10x10");
+    let dir = real_data().join("rct-circlegrid-10x10");
     let session = Session::read(&dir).expect("reads");
     let calibrated = robocal_acceptance::calibrate(&dir, Default::default()).expect("calibrates");
     let cal = &calibrated.calibration;

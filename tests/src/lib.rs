@@ -1,4 +1,4 @@
-//! Paths the acceptance tests share: the repository root and `../shared` beside it.
+//! Paths the acceptance tests share: the repository root and its real third-party data.
 
 use std::path::PathBuf;
 
@@ -7,9 +7,10 @@ pub fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
-/// `../shared` from the repository root: the session format and the real third-party data.
-pub fn shared() -> PathBuf {
-    repo_root().join("..").join("shared")
+/// `datasets/real` in the repository: the real third-party recordings (each with its licence;
+/// datasets/real/README.md).
+pub fn real_data() -> PathBuf {
+    repo_root().join("datasets").join("real")
 }
 
 /// Copies a directory tree (files and directories; what a session holds).

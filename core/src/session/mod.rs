@@ -1,4 +1,4 @@
-//! Recorded sessions, format `robocal-session/1` (`../shared/SESSION_FORMAT.md`).
+//! Recorded sessions, format `robocal-session/1` (docs/session-format.md).
 //!
 //! [`Session::read`] checks a session directory against the format to the letter and collects
 //! every violation in all its files before failing: each names its file and, for YAML and CSV,

@@ -1,6 +1,6 @@
 //! Finding the sessions of an archive, choosing a shard's share, and `--sessions` globs.
 //!
-//! Every directory holding a `session.yaml` is a session (SESSION_FORMAT.md); the walk does
+//! Every directory holding a `session.yaml` is a session (docs/session-format.md); the walk does
 //! not descend into a session, nor into hidden directories (a writer's temporaries), nor
 //! follow symbolic links to directories, and lists sessions in path order so that every run
 //! sees them in the same order.

@@ -20,7 +20,7 @@ pub const TABLE: Table = Table {
         sd "fv_px" F64 "px" "focal length along v";
         sd "u0_px" F64 "px" "principal point, column (pixel origin at the centre of the top-left pixel)";
         sd "v0_px" F64 "px" "principal point, row";
-        sd "k1" F64 "" "radial distortion, r² (SESSION_FORMAT.md's model, OpenCV's with k3 = 0)";
+        sd "k1" F64 "" "radial distortion, r² (docs/session-format.md's model, OpenCV's with k3 = 0)";
         sd "k2" F64 "" "radial distortion, r⁴";
         sd "p1" F64 "" "tangential distortion";
         sd "p2" F64 "" "tangential distortion";
