@@ -214,7 +214,7 @@ impl Effect {
         for k in 0..3 {
             g.center_sd_mm[k] = g.center_sd_mm[k].hypot(self.centre_mm[k]);
         }
-        g.sheet = Some(crate::vocab::scan::SheetCorrection {
+        g.sheet = Some(crate::vocab::scan::SheetEffect {
             sigma_mm: self.sigma_mm,
             diameter_effect_mm: self.diameter_mm,
             centre_effect_mm: self.centre_mm.norm(),

@@ -73,13 +73,13 @@ pub struct Sphere {
     /// Indices (into the points given to the fit) of the points the fit kept.
     pub kept: Vec<usize>,
     /// The laser sheet's thickness and its effect, where the fit measured it.
-    pub sheet: Option<SheetCorrection>,
+    pub sheet: Option<SheetEffect>,
 }
 
 /// The laser sheet's thickness on the ball (`sphere_fit`'s module docs): measured, and what
 /// its modelled bias would change in the fit, which the standard deviations include.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SheetCorrection {
+pub struct SheetEffect {
     /// The sheet's Gaussian σ across its plane, mm, as the scan's profile widths give it.
     pub sigma_mm: f64,
     /// What correcting each point for it would change in the diameter, mm, and the centre
