@@ -159,8 +159,8 @@ pub(super) fn without_table(
 }
 
 /// Fits the sphere; `certified_mm` is the reference diameter when the session has one,
-/// `seen` (one per point) enables the geometry cut and the sheet's thickness correction
-/// (`params.sheet_thickness`, see [`super::thickness`]), and `encoders` models the frames'
+/// `seen` (one per point) enables the geometry cut and the sheet's thickness effect in the
+/// sds (`params.sheet_thickness`, see [`super::thickness`]), and `encoders` models the frames'
 /// reading errors in the last fit.
 pub fn fit(
     points: &[Point3<f64>],

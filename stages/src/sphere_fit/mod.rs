@@ -64,8 +64,8 @@ pub struct Params {
     pub min_sheet_angle_deg: f64,
     /// Largest angle between the viewing ray and the surface normal at a kept point, degrees.
     pub max_view_angle_deg: f64,
-    /// Correct the points for the laser sheet's thickness on the ball (measured from the
-    /// stripe profiles' widths; see the module docs).
+    /// Add the laser sheet's modelled thickness effect on the ball (σ from the stripe
+    /// profiles' widths) to the sphere's standard deviations; see the module docs.
     pub sheet_thickness: bool,
 }
 
@@ -224,33 +224,21 @@ pub fn scan(
         let k = &c.refined.camera.intrinsics;
         [k.fu, k.fv]
     });
+    // Each point's geometry, and its spread where the stripe stage measured it (one per point).
     let seen: Vec<Seen> = cloud
         .points
         .iter()
         .flat_map(|f| {
-            std::iter::repeat_n(
-                Seen {
-                    camera_mm: f.camera_base_mm,
-                    sheet_normal: f.sheet_normal_base,
-                    rot_cam_base: f.pose_base_cam.rotation.inverse(),
-                    focal_px,
-                    spread_px2: f64::NAN,
-                },
-                f.base_mm.len(),
-            )
+            let spread = (f.spread_px2.len() == f.base_mm.len()).then_some(&f.spread_px2);
+            (0..f.base_mm.len()).map(move |k| Seen {
+                camera_mm: f.camera_base_mm,
+                sheet_normal: f.sheet_normal_base,
+                rot_cam_base: f.pose_base_cam.rotation.inverse(),
+                focal_px,
+                spread_px2: spread.map_or(f64::NAN, |s| s[k]),
+            })
         })
         .collect();
-    // Each point's spread, where the stripe stage measured it.
-    let mut seen = seen;
-    let mut k = 0;
-    for f in &cloud.points {
-        if f.spread_px2.len() == f.base_mm.len() {
-            for (s, &v) in seen[k..k + f.base_mm.len()].iter_mut().zip(&f.spread_px2) {
-                s.spread_px2 = v;
-            }
-        }
-        k += f.base_mm.len();
-    }
     // The encoders' noise, as the calibration estimated it, moves each frame's points
     // together; with the frames' joint axes the fit models it.
     let sigma_deg = calibration
