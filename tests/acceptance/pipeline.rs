@@ -395,11 +395,10 @@ fn an_external_stage_filters_the_cloud_over_arrow_ipc() {
         };
         c("points_used").unwrap_or(0) + c("points_rejected").unwrap_or(0)
     };
-    let script = repo_root().join("tests/scripts/clip_below_table.py");
-    let script = script.to_str().expect("utf-8");
+    let script = env!("CARGO_BIN_EXE_clip-below-table");
     // Keeping every point: the same sphere as without the stage, to the last bit.
     let all = work.path().join("all");
-    let cfg = with_external(work.path(), &["python3", script, "-1e9"]);
+    let cfg = with_external(work.path(), &[script, "-1e9"]);
     assert_eq!(
         run_in_process(&cfg, archive(), &all, &one),
         ExitCode::SUCCESS
@@ -410,7 +409,7 @@ fn an_external_stage_filters_the_cloud_over_arrow_ipc() {
     // Keeping the points above the sphere's centre: fewer points, the same ball within
     // 0.05 mm (a cap of the sphere determines it less well, not differently).
     let cap = work.path().join("cap");
-    let cfg = with_external(work.path(), &["python3", script, &format!("{centre_z}")]);
+    let cfg = with_external(work.path(), &[script, &format!("{centre_z}")]);
     assert_eq!(
         run_in_process(&cfg, archive(), &cap, &one),
         ExitCode::SUCCESS
@@ -427,14 +426,7 @@ fn an_external_stage_filters_the_cloud_over_arrow_ipc() {
     assert!((d - r).abs() < 0.05, "{d} against {r}");
     // A command that fails: a failures row naming it with its stderr; the calibration stands.
     let bad = work.path().join("bad");
-    let cfg = with_external(
-        work.path(),
-        &[
-            "python3",
-            "-c",
-            "import sys; print('no luck', file=sys.stderr); sys.exit(3)",
-        ],
-    );
+    let cfg = with_external(work.path(), &["sh", "-c", "echo no luck >&2; exit 3"]);
     assert_eq!(
         run_in_process(&cfg, archive(), &bad, &one),
         ExitCode::from(1)
