@@ -5,6 +5,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 use robocal_core::Error;
+use robocal_core::session::layout::FlangeLayout;
 use robocal_core::session::truth::Truth;
 use robocal_core::session::{RobotColumns, RobotPose, Session};
 
@@ -151,7 +152,10 @@ fn reads_flange_and_bench_sessions() {
                  2,420,0,-200,0.5,0.5,0.5,0.5,board/pose_002.png\n";
     let f = Fixture::new(&flange_yaml, poses, None);
     let s = Session::read(&f.dir).expect("flange session is valid");
-    assert_eq!(s.robot_columns, RobotColumns::Flange);
+    assert_eq!(
+        s.robot_columns,
+        RobotColumns::Flange(FlangeLayout::QUATERNION_MM)
+    );
     let Some(RobotPose::Flange(t)) = s.poses[1].robot else {
         panic!("flange pose")
     };
@@ -181,11 +185,11 @@ struct Case {
 const CASES: &[Case] = &[
     Case {
         name: "wrong format string",
-        yaml: Some(("format: robocal-session/1", "format: robocal-session/2")),
+        yaml: Some(("format: robocal-session/1", "format: robocal-session/3")),
         poses: None,
         scan: None,
         expect: &[
-            "S/session.yaml:1:9: `format` must be `robocal-session/1`, found `robocal-session/2`",
+            "S/session.yaml:1:9: `format` must be `robocal-session/1` or `robocal-session/2`, found `robocal-session/3`",
         ],
     },
     Case {
@@ -276,7 +280,7 @@ const CASES: &[Case] = &[
         poses: None,
         scan: None,
         expect: &[
-            "S/session.yaml:19:3: missing required key `target.markers` (required when the session has a robot)",
+            "S/session.yaml:19:3: missing required key `target.markers` (robocal-session/1 requires it when the session has a robot; /2 does not)",
         ],
     },
     Case {
@@ -342,7 +346,7 @@ const CASES: &[Case] = &[
         poses: Some(("j6_deg,board_image", "j6,board_image")),
         scan: None,
         expect: &[
-            "S/poses.csv:1:1: unexpected header `pose,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6,board_image,stripe_image`; expected one of: pose,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg,board_image,stripe_image | pose,j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg,board_image | pose,x_mm,y_mm,z_mm,qw,qx,qy,qz,board_image,stripe_image | pose,x_mm,y_mm,z_mm,qw,qx,qy,qz,board_image | pose,board_image,stripe_image | pose,board_image",
+            "S/poses.csv:1:41: unexpected header column `j6`: `j6_deg` expected here (the layouts are listed in docs/session-format.md, \"Robot columns\")",
         ],
     },
     Case {
@@ -487,4 +491,130 @@ fn truth_errors_are_all_reported() {
             "truth.yaml:5:23: `laser_plane.normal` must be a unit vector, its norm is 0.9219544457292886",
         ]
     );
+}
+
+/// The flange-pose session of the format's text in a given layout: three poses, no scan.
+fn flange_session(format: u32, header: &str, rows: &[&str]) -> Fixture {
+    let yaml = SESSION_YAML.replace(
+        "format: robocal-session/1",
+        &format!("format: robocal-session/{format}"),
+    );
+    let start = yaml.find("  dh:").expect("dh");
+    let end = yaml.find("target:").expect("target");
+    let yaml = format!("{}{}", &yaml[..start], &yaml[end..]);
+    let mut poses = format!("pose,{header},board_image,stripe_image\n");
+    for (i, r) in rows.iter().enumerate() {
+        poses.push_str(&format!(
+            "{i},{r},board/pose_{i:03}.png,stripe/pose_{i:03}.png\n"
+        ));
+    }
+    Fixture::new(&yaml, &poses, None)
+}
+
+/// One pose written in every layout of robocal-session/2 reads to the same T_B←H: 90° about
+/// z, then 30° about the new x (R = Rz(90°)·Rx(30°)), at (500, -250, 1000) mm.
+#[test]
+fn every_pose_layout_reads_to_the_same_flange_pose() {
+    let (s30, c30) = (0.5f64, 3f64.sqrt() / 2.0);
+    let half = (15f64.to_radians().cos(), 15f64.to_radians().sin());
+    let q =
+        nalgebra::UnitQuaternion::from_euler_angles(30f64.to_radians(), 0.0, 90f64.to_radians());
+    let rv = q.scaled_axis();
+    let (qw, qx, qy, qz) = (q.w, q.i, q.j, q.k);
+    assert!((qw - half.0 * 45f64.to_radians().cos()).abs() < 1e-15);
+    let layouts: Vec<(String, String)> = vec![
+        (
+            "x_mm,y_mm,z_mm,qw,qx,qy,qz".into(),
+            format!("500,-250,1000,{qw},{qx},{qy},{qz}"),
+        ),
+        (
+            "x_m,y_m,z_m,qw,qx,qy,qz".into(),
+            format!("0.5,-0.25,1,{qw},{qx},{qy},{qz}"),
+        ),
+        (
+            "x_mm,y_mm,z_mm,w_deg,p_deg,r_deg".into(),
+            "500,-250,1000,30,0,90".into(),
+        ),
+        (
+            "x_mm,y_mm,z_mm,a_deg,b_deg,c_deg".into(),
+            "500,-250,1000,90,0,30".into(),
+        ),
+        (
+            "x_m,y_m,z_m,rx_rad,ry_rad,rz_rad".into(),
+            format!("0.5,-0.25,1,{},{},{}", rv.x, rv.y, rv.z),
+        ),
+        (
+            "r11,r12,r13,x_mm,r21,r22,r23,y_mm,r31,r32,r33,z_mm".into(),
+            format!("0,-{c30},{s30},500,1,0,0,-250,0,{s30},{c30},1000"),
+        ),
+    ];
+    let want =
+        nalgebra::Isometry3::from_parts(nalgebra::Translation3::new(500.0, -250.0, 1000.0), q);
+    for (header, row) in &layouts {
+        let f = flange_session(2, header, &[row, row, row]);
+        let s = Session::read(&f.dir).unwrap_or_else(|e| panic!("{header}: {e}"));
+        for p in &s.poses {
+            let Some(RobotPose::Flange(t)) = p.robot else {
+                panic!("{header}: not a flange pose")
+            };
+            let (dr, dt) = robocal_core::geometry::pose_difference(&t, &want);
+            // Round-off of the written decimals (16–17 digits) only.
+            assert!(dt < 1e-9 && dr < 1e-12, "{header}: {dt} mm, {dr} rad");
+        }
+    }
+}
+
+/// A /2 layout in a /1 session, a matrix that is no rotation and one with a reflection: each
+/// an error at its line and column.
+#[test]
+fn pose_layout_errors_name_line_and_column() {
+    let f = flange_session(1, "x_mm,y_mm,z_mm,w_deg,p_deg,r_deg", &["1,2,3,0,0,0"; 3]);
+    assert_eq!(
+        f.errors(),
+        [
+            "S/poses.csv:1:1: the pose layout `x_mm,y_mm,z_mm,w_deg,p_deg,r_deg` is robocal-session/2; session.yaml says `format: robocal-session/1`"
+        ]
+    );
+    let header = "r11,r12,r13,x_mm,r21,r22,r23,y_mm,r31,r32,r33,z_mm";
+    let good = "1,0,0,1,0,1,0,2,0,0,1,3";
+    let f = flange_session(
+        2,
+        header,
+        &[
+            good,
+            "1.001,0,0,1,0,1,0,2,0,0,1,3",
+            "-1,0,0,1,0,1,0,2,0,0,1,3",
+        ],
+    );
+    assert_eq!(
+        f.errors(),
+        [
+            "S/poses.csv:3:3: the matrix r11..r33 is not a rotation: RᵀR departs from the identity by 2.001e-3 (at most 1e-6)",
+            "S/poses.csv:4:3: the matrix r11..r33 is a reflection, not a rotation: its determinant is -1.000000",
+        ]
+    );
+}
+
+/// robocal-session/2 with a robot and no markers reads (the grid's symmetry is resolved later,
+/// from the robot); /1 still requires them.
+#[test]
+fn markers_are_optional_in_version_2() {
+    let row = "500,-250,1000,1,0,0,0";
+    let f = flange_session(2, "x_mm,y_mm,z_mm,qw,qx,qy,qz", &[row; 3]);
+    let yaml = fs::read_to_string(f.dir.join("session.yaml")).expect("yaml");
+    let without = yaml.replace(
+        "  markers:\n    cells: [[0, 0], [0, 1], [1, 0]]\n    diameter_mm: 3.5\n",
+        "",
+    );
+    assert_ne!(without, yaml);
+    fs::write(f.dir.join("session.yaml"), &without).expect("write");
+    let s = Session::read(&f.dir).expect("reads");
+    assert_eq!(s.meta.format_version, 2);
+    assert!(s.meta.target.markers.is_none());
+    fs::write(
+        f.dir.join("session.yaml"),
+        without.replace("robocal-session/2", "robocal-session/1"),
+    )
+    .expect("write");
+    assert_eq!(f.errors().len(), 1, "{:?}", f.errors());
 }

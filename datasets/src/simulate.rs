@@ -215,6 +215,12 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
     }
 
     let meta = SessionMeta {
+        // A board without markers on a robot needs robocal-session/2.
+        format_version: if robot && cell.target.markers.is_none() {
+            2
+        } else {
+            1
+        },
         session_id: opts.session_id(),
         recorded_at: opts.recorded_at.clone(),
         station: opts.station.clone(),

@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use robocal_core::session::layout::FlangeLayout;
 use robocal_core::session::truth::Truth;
 use robocal_core::session::{RobotColumns, RobotPose, Session};
 use robocal_datasets::preset::Cell;
@@ -87,7 +88,10 @@ fn flange_and_bench_variants_and_16_bit_pass_the_reader() {
     o.station = "cell-9".into();
     let s = Session::read(&write_session(&cell, &o, tmp.path()).expect("flange"))
         .expect("flange session reads");
-    assert_eq!(s.robot_columns, RobotColumns::Flange);
+    assert_eq!(
+        s.robot_columns,
+        RobotColumns::Flange(FlangeLayout::QUATERNION_MM)
+    );
     assert!(s.meta.robot.as_ref().is_some_and(|r| r.dh.is_none()));
     let png = std::fs::read(&s.poses[0].board_image).expect("png");
     // PNG IHDR: bit depth at byte 24.

@@ -217,7 +217,7 @@ const CASES: &[Case] = &[
         Fails,
         |d| {
             edit_text(d, "session.yaml", |t| {
-                t.replacen("robocal-session/1", "robocal-session/2", 1)
+                t.replacen("robocal-session/1", "robocal-session/3", 1)
             });
         },
     ),

@@ -1,13 +1,17 @@
 //! The real third-party session in datasets/real passes the reader.
 
 use robocal_acceptance::real_data;
+use robocal_core::session::layout::FlangeLayout;
 use robocal_core::session::{RobotColumns, Session};
 
 #[test]
 fn rct_circlegrid_session_reads() {
     let dir = real_data().join("rct-circlegrid-10x10");
     let s = Session::read(&dir).unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(s.robot_columns, RobotColumns::Flange);
+    assert_eq!(
+        s.robot_columns,
+        RobotColumns::Flange(FlangeLayout::QUATERNION_MM)
+    );
     assert_eq!(s.poses.len(), 15);
     assert_eq!((s.meta.width, s.meta.height), (640, 480));
     assert_eq!(
@@ -168,5 +172,106 @@ fn rct_circlegrid_session_refines_x_and_z_against_a_real_robot() {
         rms(&fin) < 10.0,
         "refined chain disagreement {} mm",
         rms(&fin)
+    );
+}
+
+/// `dir` rewritten in every pose layout of robocal-session/2 (quaternion, W,P,R, A,B,C, rotation
+/// vector, matrix, each in millimetres and in metres) and calibrated: the largest difference of
+/// X and of Z between layouts, relative (translation over its length; rotation in rad), and the
+/// same against the session as recorded.
+fn spread_over_layouts(dir: &std::path::Path) -> (f64, f64) {
+    use robocal_core::geometry::{Iso3, pose_difference};
+    use robocal_core::session::write::{PoseRow, poses_csv_in};
+    let session = Session::read(dir).expect("reads");
+    let solve = |d: &std::path::Path| {
+        let c = robocal_acceptance::calibrate(d, Default::default()).expect("calibrates");
+        let xz = c.calibration.refined.hand_eye.as_ref().expect("X, Z");
+        (xz.x, xz.z)
+    };
+    let relative = |a: Iso3, b: Iso3| {
+        let (dr, dt) = pose_difference(&a, &b);
+        (dt / b.translation.vector.norm()).max(dr)
+    };
+    let recorded = solve(dir);
+    let relative_dir = |p: &std::path::Path| {
+        p.strip_prefix(dir)
+            .expect("inside")
+            .to_string_lossy()
+            .into_owned()
+    };
+    let rows: Vec<PoseRow> = session
+        .poses
+        .iter()
+        .map(|p| PoseRow {
+            robot: p.robot,
+            board_image: relative_dir(&p.board_image),
+            stripe_image: p.stripe_image.as_deref().map(relative_dir),
+        })
+        .collect();
+    let work = tempfile::tempdir().expect("tmp");
+    let yaml = std::fs::read_to_string(dir.join("session.yaml")).expect("yaml");
+    let (mut between, mut to_recorded) = (0.0f64, 0.0f64);
+    let mut first = None;
+    for layout in FlangeLayout::all() {
+        let d = work.path().join(layout.columns().join("-"));
+        robocal_acceptance::copy_dir(dir, &d);
+        std::fs::write(
+            d.join("session.yaml"),
+            yaml.replace("robocal-session/1", "robocal-session/2"),
+        )
+        .expect("yaml");
+        std::fs::write(d.join("poses.csv"), poses_csv_in(&rows, layout)).expect("poses");
+        let read = Session::read(&d).unwrap_or_else(|e| panic!("{layout:?}: {e}"));
+        assert_eq!(read.robot_columns, RobotColumns::Flange(layout));
+        let (x, z) = solve(&d);
+        let (x0, z0) = *first.get_or_insert((x, z));
+        between = between.max(relative(x, x0)).max(relative(z, z0));
+        to_recorded = to_recorded
+            .max(relative(x, recorded.0))
+            .max(relative(z, recorded.1));
+        eprintln!(
+            "{layout:?}: X {:e}, Z {:e} from the first layout",
+            relative(x, x0),
+            relative(z, z0)
+        );
+    }
+    (between, to_recorded)
+}
+
+/// The real rct session in every pose layout. Its robot is uncalibrated (6.5 mm chain
+/// disagreement), so X and Z come from the pose-space fit, whose optimum the solver finds only
+/// to about 1e-8 relative: poses that differ by the round-off of 17-digit decimals (1e-16)
+/// move X by up to 1.3e-8 relative there (1.6e-6 mm, 3e-7 of its sd; measured, matrix layout),
+/// where the joint refinement of a simulated session holds 7e-12 (next test). Held to 1e-7; a
+/// convention error would be degrees and millimetres. The recorded file's 12-decimal quaternions are 1e-12 off unit norm
+/// and differ from the rewritten ones by that much: 1e-7 too.
+#[test]
+fn rct_circlegrid_session_gives_the_same_x_and_z_in_every_pose_layout() {
+    let (between, to_recorded) = spread_over_layouts(&real_data().join("rct-circlegrid-10x10"));
+    assert!(between < 1e-7, "layouts differ by {between:e} relative");
+    assert!(
+        to_recorded < 1e-7,
+        "against the recorded file: {to_recorded:e}"
+    );
+}
+
+/// A simulated flange session (an accurate robot: X and Z from the joint refinement) in every
+/// pose layout: the same X and Z to 1e-9 relative.
+#[test]
+fn a_simulated_flange_session_gives_the_same_x_and_z_in_every_pose_layout() {
+    use robocal_datasets::preset::Cell;
+    use robocal_datasets::simulate::{Options, Variant, write_session};
+    let work = tempfile::tempdir().expect("tmp");
+    let mut opts = Options::new(7);
+    opts.variant = Variant::Flange;
+    opts.scan_frames = 0;
+    opts.poses = 6;
+    let dir = write_session(&Cell::preset("paper").expect("preset"), &opts, work.path())
+        .expect("simulates");
+    let (between, to_recorded) = spread_over_layouts(&dir);
+    assert!(between < 1e-9, "layouts differ by {between:e} relative");
+    assert!(
+        to_recorded < 1e-9,
+        "against the recorded file: {to_recorded:e}"
     );
 }

@@ -6,8 +6,10 @@ use super::yaml::{Checker, Fields, Node};
 use super::{Markers, Polarity, Reference, Robot, SessionMeta, Target, Timestamp};
 use crate::kinematics::{DhChain, DhRow};
 
-/// The only format string of this version.
+/// The format string of version 1, which the simulator writes.
 pub const SESSION_FORMAT: &str = "robocal-session/1";
+/// Version 2: a superset of 1 (pose layouts, markers optional with a robot).
+pub const SESSION_FORMAT_2: &str = "robocal-session/2";
 
 const TOP_KEYS: &[&str] = &[
     "format",
@@ -38,14 +40,20 @@ pub fn check(c: &mut Checker, root: &Node) -> Option<SessionMeta> {
         ],
     )?;
     let format = f.get("format").and_then(|n| c.string(n, "format"));
-    if let (Some(fmt), Some(n)) = (&format, f.get("format"))
-        && fmt != SESSION_FORMAT
-    {
-        c.error(
-            n,
-            format!("`format` must be `{SESSION_FORMAT}`, found `{fmt}`"),
-        );
-    }
+    let format_version = match (&format, f.get("format")) {
+        (Some(fmt), _) if fmt == SESSION_FORMAT => Some(1),
+        (Some(fmt), _) if fmt == SESSION_FORMAT_2 => Some(2),
+        (Some(fmt), Some(n)) => {
+            c.error(
+                n,
+                format!(
+                    "`format` must be `{SESSION_FORMAT}` or `{SESSION_FORMAT_2}`, found `{fmt}`"
+                ),
+            );
+            None
+        }
+        _ => None,
+    };
     let session_id = f.get("session_id").and_then(|n| {
         let id = c.string(n, "session_id")?;
         if id.is_empty()
@@ -81,13 +89,19 @@ pub fn check(c: &mut Checker, root: &Node) -> Option<SessionMeta> {
     };
     // Markers are required whenever a `robot` block is written, valid or not.
     let has_robot = f.get("robot").is_some();
-    let target = f.get("target").and_then(|n| check_target(c, n, has_robot));
+    // robocal-session/1 requires markers with a robot; /2 resolves the grid's symmetry from
+    // the robot when they are absent (docs/session-format.md, "target").
+    let markers_required = has_robot && format_version == Some(1);
+    let target = f
+        .get("target")
+        .and_then(|n| check_target(c, n, markers_required));
     let reference = match f.get("reference") {
         Some(n) => check_reference(c, n).map(Some),
         None => Some(None),
     };
     let ((width, height), robot, target, reference) = (camera?, robot?, target?, reference?);
     Some(SessionMeta {
+        format_version: format_version?,
         session_id: session_id?,
         recorded_at: recorded_at?,
         station: station?,
@@ -177,7 +191,7 @@ fn check_dh(c: &mut Checker, n: &Node, key: &str) -> Option<DhChain> {
     Some(DhChain { rows })
 }
 
-fn check_target(c: &mut Checker, n: &Node, has_robot: bool) -> Option<Target> {
+fn check_target(c: &mut Checker, n: &Node, markers_required: bool) -> Option<Target> {
     let keys = [
         "rows",
         "cols",
@@ -223,10 +237,10 @@ fn check_target(c: &mut Checker, n: &Node, has_robot: bool) -> Option<Target> {
     let markers = match f.get("markers") {
         Some(m) => Some(check_markers(c, m, rows?, cols?, diameter?)?),
         None => {
-            if has_robot {
+            if markers_required {
                 c.error(
                     f.node(),
-                    "missing required key `target.markers` (required when the session has a robot)",
+                    "missing required key `target.markers` (robocal-session/1 requires it when the session has a robot; /2 does not)",
                 );
                 return None;
             }

@@ -12,6 +12,7 @@
 #![deny(clippy::indexing_slicing)]
 
 mod csv;
+pub mod layout;
 mod meta;
 mod numbers;
 mod paths;
@@ -23,7 +24,7 @@ pub mod yaml;
 
 use std::path::{Path, PathBuf};
 
-pub use meta::{SESSION_FORMAT, parse_robot, read_robot_file, symmetry_problem};
+pub use meta::{SESSION_FORMAT, SESSION_FORMAT_2, parse_robot, read_robot_file, symmetry_problem};
 pub use numbers::parse_decimal;
 pub use time::Timestamp;
 
@@ -34,6 +35,8 @@ use crate::{Diagnostic, Diagnostics, Error, Result};
 /// The contents of session.yaml.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionMeta {
+    /// The `format` line's version: 1 or 2 (robocal-session/2 is a superset of /1).
+    pub format_version: u32,
     pub session_id: String,
     pub recorded_at: Timestamp,
     pub station: String,
@@ -104,8 +107,8 @@ impl Target {
 pub enum RobotColumns {
     /// `j1_deg … j6_deg`: raw encoder readings.
     Joints,
-    /// `x_mm,y_mm,z_mm,qw,qx,qy,qz`: T_B←H from the controller.
-    Flange,
+    /// T_B←H from the controller, in one of the format's layouts.
+    Flange(layout::FlangeLayout),
     /// A bench session: no robot.
     None,
 }
@@ -315,12 +318,27 @@ fn check_robot_columns(
     yaml_path: &Path,
     diags: &mut Vec<Diagnostic>,
 ) {
+    if let RobotColumns::Flange(layout) = cols
+        && layout.since_version() > meta.format_version
+    {
+        diags.push(Diagnostic::at(
+            poses_path,
+            header_line,
+            1,
+            format!(
+                "the pose layout `{}` is robocal-session/{}; session.yaml says `format: robocal-session/{}`",
+                layout.columns().join(","),
+                layout.since_version(),
+                meta.format_version
+            ),
+        ));
+    }
     let msg = match (&meta.robot, cols) {
-        (None, RobotColumns::Joints | RobotColumns::Flange) => Some(
+        (None, RobotColumns::Joints | RobotColumns::Flange(_)) => Some(
             "session.yaml has no `robot` (a bench session), so poses.csv must not have robot columns",
         ),
         (Some(_), RobotColumns::None) => Some(
-            "session.yaml has `robot`, so poses.csv needs joint (j1_deg…) or flange-pose (x_mm…qz) columns",
+            "session.yaml has `robot`, so poses.csv needs joint (j1_deg…) or flange-pose columns (docs/session-format.md, \"Robot columns\")",
         ),
         (Some(r), RobotColumns::Joints) if r.dh.is_none() => {
             diags.push(Diagnostic::file(

@@ -2,15 +2,12 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Translation3, Vector3};
-
 use super::csv::{self, Field, Record};
+use super::layout::FlangeLayout;
 use super::{RobotColumns, RobotPose, numbers, paths};
 use crate::Diagnostic;
-use crate::geometry::{Iso3, quat_wxyz};
 
 const JOINT_COLS: [&str; 6] = ["j1_deg", "j2_deg", "j3_deg", "j4_deg", "j5_deg", "j6_deg"];
-const FLANGE_COLS: [&str; 7] = ["x_mm", "y_mm", "z_mm", "qw", "qx", "qy", "qz"];
 
 /// Most problems reported per CSV file; a file broken on every line says so once, at the end.
 const MAX_DIAGNOSTICS_PER_FILE: usize = 50;
@@ -50,36 +47,96 @@ pub struct Parsed {
     pub header_line: u32,
 }
 
-fn header_layouts(table: Table) -> Vec<(RobotColumns, bool, Vec<&'static str>)> {
+impl RobotColumns {
+    /// The header's robot column names.
+    pub fn columns(self) -> Vec<String> {
+        match self {
+            RobotColumns::Joints => JOINT_COLS.iter().map(|c| c.to_string()).collect(),
+            RobotColumns::Flange(layout) => layout.columns(),
+            RobotColumns::None => Vec::new(),
+        }
+    }
+
+    /// Every robot column set the format knows.
+    pub fn all() -> Vec<RobotColumns> {
+        let mut out = vec![RobotColumns::Joints];
+        out.extend(FlangeLayout::all().into_iter().map(RobotColumns::Flange));
+        out.push(RobotColumns::None);
+        out
+    }
+}
+
+/// Every header the table may have: (robot columns, stripe column present, names).
+fn header_layouts(table: Table) -> Vec<(RobotColumns, bool, Vec<String>)> {
     let mut out = Vec::new();
-    for robot in [
-        RobotColumns::Joints,
-        RobotColumns::Flange,
-        RobotColumns::None,
-    ] {
-        let robot_cols: &[&str] = match robot {
-            RobotColumns::Joints => &JOINT_COLS,
-            RobotColumns::Flange => &FLANGE_COLS,
-            RobotColumns::None => &[],
-        };
-        let mut base = vec![table.index_col()];
-        base.extend_from_slice(robot_cols);
+    for robot in RobotColumns::all() {
+        let mut base = vec![table.index_col().to_string()];
+        base.extend(robot.columns());
         match table {
             Table::Poses => {
                 let mut without = base.clone();
-                without.push("board_image");
+                without.push("board_image".into());
                 let mut with = without.clone();
-                with.push("stripe_image");
+                with.push("stripe_image".into());
                 out.push((robot, true, with));
                 out.push((robot, false, without));
             }
             Table::Scan => {
-                base.push("image");
+                base.push("image".into());
                 out.push((robot, false, base));
             }
         }
     }
     out
+}
+
+/// Why a header matches no layout: the first column where it leaves the layouts that agree
+/// with it longest, and what they have there.
+fn header_problem(
+    file: &Path,
+    header: &Record,
+    names: &[&str],
+    layouts: &[(RobotColumns, bool, Vec<String>)],
+) -> Diagnostic {
+    let agree = |cols: &[String]| {
+        cols.iter()
+            .zip(names)
+            .take_while(|(a, b)| a.as_str() == **b)
+            .count()
+    };
+    let best = layouts.iter().map(|(_, _, c)| agree(c)).max().unwrap_or(0);
+    let mut expected: Vec<&str> = layouts
+        .iter()
+        .filter(|(_, _, c)| agree(c) == best)
+        .map(|(_, _, c)| c.get(best).map_or("(the end of the line)", String::as_str))
+        .collect();
+    expected.dedup();
+    let listed = expected
+        .iter()
+        .map(|e| format!("`{e}`"))
+        .collect::<Vec<_>>()
+        .join(" or ");
+    let why = "the layouts are listed in docs/session-format.md, \"Robot columns\"";
+    match header.fields.get(best) {
+        Some(f) => Diagnostic::at(
+            file,
+            f.line,
+            f.column,
+            format!(
+                "unexpected header column `{}`: {listed} expected here ({why})",
+                f.text
+            ),
+        ),
+        None => Diagnostic::at(
+            file,
+            header.line,
+            1,
+            format!(
+                "the header `{}` ends early: {listed} expected after it ({why})",
+                names.join(",")
+            ),
+        ),
+    }
 }
 
 /// Reads one CSV table. Problems go to `diags`; `None` when the table cannot be used at all.
@@ -103,17 +160,7 @@ pub fn read(
     let names: Vec<&str> = header.fields.iter().map(|f| f.text).collect();
     let layouts = header_layouts(table);
     let Some((robot, has_stripe, _)) = layouts.iter().find(|(_, _, cols)| *cols == names) else {
-        let expected: Vec<String> = layouts.iter().map(|(_, _, c)| c.join(",")).collect();
-        diags.push(Diagnostic::at(
-            file,
-            header.line,
-            1,
-            format!(
-                "unexpected header `{}`; expected one of: {}",
-                names.join(","),
-                expected.join(" | ")
-            ),
-        ));
+        diags.push(header_problem(file, header, &names, &layouts));
         return None;
     };
     let (robot, has_stripe) = (*robot, *has_stripe);
@@ -202,11 +249,7 @@ fn read_row(
             format!("`{index_name}` must count 0, 1, 2, … without gaps: expected {expected_index}, found {i}"),
         ));
     }
-    let nrobot = match robot {
-        RobotColumns::Joints => 6,
-        RobotColumns::Flange => 7,
-        RobotColumns::None => 0,
-    };
+    let nrobot = robot.columns().len();
     let mut values = Vec::with_capacity(nrobot);
     for f in rec.fields.get(1..1 + nrobot).unwrap_or_default() {
         match numbers::parse_decimal(f.text) {
@@ -214,26 +257,20 @@ fn read_row(
             Err(why) => diags.push(at(f, why)),
         }
     }
-    let robot_pose = match (robot, values.as_slice()) {
-        (RobotColumns::Joints, &[a, b, c, d, e, f]) => Some(RobotPose::Joints([a, b, c, d, e, f])),
-        (RobotColumns::Flange, &[x, y, z, qw, qx, qy, qz]) => {
-            let norm = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
-            if (norm - 1.0).abs() > 1e-6 {
-                let qw_field = rec.fields.get(4).unwrap_or(idx_field);
-                diags.push(at(
-                    qw_field,
-                    format!(
-                        "quaternion (qw, qx, qy, qz) must be a unit quaternion, its norm is {norm}"
-                    ),
-                ));
+    let robot_pose = match robot {
+        _ if values.len() != nrobot => None,
+        RobotColumns::Joints => <[f64; 6]>::try_from(values.as_slice())
+            .ok()
+            .map(RobotPose::Joints),
+        RobotColumns::Flange(layout) => match layout.pose(&values) {
+            Ok(pose) => Some(RobotPose::Flange(pose)),
+            Err((k, why)) => {
+                let field = rec.fields.get(1 + k).unwrap_or(idx_field);
+                diags.push(at(field, why));
                 None
-            } else {
-                let rot = quat_wxyz(qw / norm, qx / norm, qy / norm, qz / norm);
-                let t = Translation3::from(Vector3::new(x, y, z));
-                Some(RobotPose::Flange(Iso3::from_parts(t, rot)))
             }
-        }
-        _ => None,
+        },
+        RobotColumns::None => None,
     };
     let mut images = Vec::new();
     for f in rec.fields.get(1 + nrobot..).unwrap_or_default() {

@@ -1,12 +1,13 @@
-//! Writing sessions in robocal-session/1 (used by the simulator and by tests).
+//! Writing sessions in robocal-session/1 or /2 (used by the simulator and by tests).
 //!
 //! Numbers are written with Rust's shortest round-trip formatting, so a reader recovers the
 //! exact `f64` that was written.
 
 use std::fmt::Write as _;
 
+use super::layout::FlangeLayout;
 use super::truth::{TRUTH_FORMAT, Truth};
-use super::{Polarity, RobotPose, SESSION_FORMAT, SessionMeta};
+use super::{Polarity, RobotPose, SessionMeta};
 use crate::geometry::{Iso3, rotvec};
 
 /// One row of poses.csv: the robot state and the image paths relative to the session.
@@ -27,7 +28,7 @@ pub struct ScanRow {
 /// The text of session.yaml.
 pub fn session_yaml(m: &SessionMeta) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "format: {SESSION_FORMAT}");
+    let _ = writeln!(s, "format: robocal-session/{}", m.format_version);
     let _ = writeln!(s, "session_id: {}", m.session_id);
     let _ = writeln!(s, "recorded_at: {}", m.recorded_at.text);
     let _ = writeln!(s, "station: {}", m.station);
@@ -86,15 +87,15 @@ pub fn session_yaml(m: &SessionMeta) -> String {
     s
 }
 
-fn robot_header(robot: Option<&RobotPose>) -> &'static str {
+fn robot_header(robot: Option<&RobotPose>, layout: FlangeLayout) -> String {
     match robot {
-        Some(RobotPose::Joints(_)) => ",j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg",
-        Some(RobotPose::Flange(_)) => ",x_mm,y_mm,z_mm,qw,qx,qy,qz",
-        None => "",
+        Some(RobotPose::Joints(_)) => ",j1_deg,j2_deg,j3_deg,j4_deg,j5_deg,j6_deg".into(),
+        Some(RobotPose::Flange(_)) => format!(",{}", layout.columns().join(",")),
+        None => String::new(),
     }
 }
 
-fn robot_fields(s: &mut String, robot: Option<&RobotPose>) {
+fn robot_fields(s: &mut String, robot: Option<&RobotPose>, layout: FlangeLayout) {
     match robot {
         Some(RobotPose::Joints(q)) => {
             for x in q {
@@ -102,31 +103,34 @@ fn robot_fields(s: &mut String, robot: Option<&RobotPose>) {
             }
         }
         Some(RobotPose::Flange(t)) => {
-            let p = t.translation.vector;
-            let q = t.rotation.quaternion();
-            let _ = write!(
-                s,
-                ",{},{},{},{},{},{},{}",
-                p.x, p.y, p.z, q.w, q.i, q.j, q.k
-            );
+            for x in layout.values(t) {
+                let _ = write!(s, ",{x}");
+            }
         }
         None => {}
     }
 }
 
-/// The text of poses.csv. All rows must be of the same kind (robot columns, stripe or not).
+/// The text of poses.csv, flange poses as a quaternion in millimetres (robocal-session/1).
+/// All rows must be of the same kind (robot columns, stripe or not).
 pub fn poses_csv(rows: &[PoseRow]) -> String {
+    poses_csv_in(rows, FlangeLayout::QUATERNION_MM)
+}
+
+/// The text of poses.csv with flange poses in `layout` (a layout other than the quaternion in
+/// millimetres needs `format: robocal-session/2`).
+pub fn poses_csv_in(rows: &[PoseRow], layout: FlangeLayout) -> String {
     let first = rows.first();
     let robot = first.and_then(|r| r.robot.as_ref());
     let stripe = first.is_some_and(|r| r.stripe_image.is_some());
     let mut s = format!(
         "pose{},board_image{}\n",
-        robot_header(robot),
+        robot_header(robot, layout),
         if stripe { ",stripe_image" } else { "" }
     );
     for (i, r) in rows.iter().enumerate() {
         let _ = write!(s, "{i}");
-        robot_fields(&mut s, r.robot.as_ref());
+        robot_fields(&mut s, r.robot.as_ref(), layout);
         let _ = write!(s, ",{}", r.board_image);
         if let Some(st) = &r.stripe_image {
             let _ = write!(s, ",{st}");
@@ -136,13 +140,18 @@ pub fn poses_csv(rows: &[PoseRow]) -> String {
     s
 }
 
-/// The text of scan.csv.
+/// The text of scan.csv, flange poses as a quaternion in millimetres.
 pub fn scan_csv(rows: &[ScanRow]) -> String {
+    scan_csv_in(rows, FlangeLayout::QUATERNION_MM)
+}
+
+/// The text of scan.csv with flange poses in `layout`.
+pub fn scan_csv_in(rows: &[ScanRow], layout: FlangeLayout) -> String {
     let robot = rows.first().map(|r| &r.robot);
-    let mut s = format!("frame{},image\n", robot_header(robot));
+    let mut s = format!("frame{},image\n", robot_header(robot, layout));
     for (i, r) in rows.iter().enumerate() {
         let _ = write!(s, "{i}");
-        robot_fields(&mut s, Some(&r.robot));
+        robot_fields(&mut s, Some(&r.robot), layout);
         let _ = writeln!(s, ",{}", r.image);
     }
     s

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use robocal_core::session::Session;
+use robocal_core::session::{Polarity, RobotColumns, RobotPose, Session};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -28,6 +28,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     scan,
                     s.meta.recorded_at
                 );
+                for line in conventions(&s) {
+                    println!("  {line}");
+                }
             }
             Err(e) => {
                 bad += 1;
@@ -40,4 +43,125 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::from(1)
     })
+}
+
+/// The session's conventions in words, so that a wrong one is seen before a calibration: the
+/// format, the robot columns and their units, the target, the images; and a warning where
+/// the flange positions span so little that millimetres were probably written in metres.
+pub fn conventions(s: &Session) -> Vec<String> {
+    let m = &s.meta;
+    let mut out = vec![format!("format: robocal-session/{}", m.format_version)];
+    out.push(match s.robot_columns {
+        RobotColumns::Joints => format!(
+            "robot: encoder readings j1..j6 in degrees, through the DH table of session.yaml{}",
+            m.robot
+                .as_ref()
+                .and_then(|r| r.model.as_deref())
+                .map(|x| format!(" ({x})"))
+                .unwrap_or_default()
+        ),
+        RobotColumns::Flange(layout) => format!("robot: {}", layout.describe()),
+        RobotColumns::None => "robot: none (a bench session: camera and laser plane only)".into(),
+    });
+    let t = &m.target;
+    let markers = match &t.markers {
+        Some(mk) => format!(
+            "markers of {} mm at {:?} fix the labels",
+            mk.diameter_mm, mk.cells
+        ),
+        None => {
+            let turn = if t.rows == t.cols { "90°" } else { "180°" };
+            format!(
+                "no markers: labels known up to a {turn} turn of the grid, which must be whole in view{}",
+                if m.robot.is_some() {
+                    "; resolved from the robot"
+                } else {
+                    ""
+                }
+            )
+        }
+    };
+    let polarity = match t.polarity {
+        Polarity::DarkOnLight => "dark on light",
+        Polarity::LightOnDark => "light on dark",
+    };
+    out.push(format!(
+        "target: {} × {} circles, pitch {} mm, diameter {} mm, {polarity}; {markers}",
+        t.rows, t.cols, t.pitch_mm, t.diameter_mm
+    ));
+    let stripes = s.poses.iter().filter(|p| p.stripe_image.is_some()).count();
+    out.push(format!(
+        "images: {} × {} px; {} board images, {stripes} with a stripe image",
+        m.width,
+        m.height,
+        s.poses.len()
+    ));
+    let flange: Vec<_> = s
+        .poses
+        .iter()
+        .filter_map(|p| match p.robot {
+            Some(RobotPose::Flange(t)) => Some(t.translation.vector),
+            _ => None,
+        })
+        .collect();
+    let span_mm = flange
+        .iter()
+        .flat_map(|a| flange.iter().map(move |b| (a - b).norm()))
+        .fold(0.0f64, f64::max);
+    if !flange.is_empty() {
+        out.push(format!("flange positions span {span_mm:.1} mm"));
+        if span_mm < 10.0 {
+            out.push(format!(
+                "warning: the flange positions span only {span_mm:.3} mm: if the controller wrote metres, name the columns x_m,y_m,z_m (docs/session-format.md, \"Robot columns\")"
+            ));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rct() -> Session {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../datasets/real/rct-circlegrid-10x10");
+        Session::read(&dir).expect("the real rct session reads")
+    }
+
+    #[test]
+    fn conventions_name_the_layout_and_the_target() {
+        let lines = conventions(&rct());
+        assert_eq!(lines[0], "format: robocal-session/1");
+        assert!(
+            lines[1].contains("millimetres") && lines[1].contains("quaternion"),
+            "{lines:?}"
+        );
+        assert!(
+            lines[2].starts_with("target: 10 × 10 circles, pitch 25.4 mm"),
+            "{lines:?}"
+        );
+        assert_eq!(
+            lines.last().map(String::as_str),
+            Some("flange positions span 1033.9 mm")
+        );
+    }
+
+    /// Metres written under `x_mm`: the positions span about a metre in millimetres' place.
+    #[test]
+    fn metres_written_as_millimetres_are_warned_of() {
+        let mut s = rct();
+        for p in &mut s.poses {
+            if let Some(RobotPose::Flange(t)) = &mut p.robot {
+                t.translation.vector /= 1000.0;
+            }
+        }
+        let lines = conventions(&s);
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with("warning: the flange positions span only 1.034 mm")),
+            "{lines:?}"
+        );
+    }
 }
