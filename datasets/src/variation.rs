@@ -25,6 +25,7 @@ pub enum Variation {
     Large,
     Occluder,
     SteepTilt,
+    NoMarkers,
 }
 
 /// Every variation, in the order docs/simulator.md lists them.
@@ -42,6 +43,7 @@ pub const VARIATIONS: &[Variation] = &[
     Variation::Large,
     Variation::Occluder,
     Variation::SteepTilt,
+    Variation::NoMarkers,
 ];
 
 impl Variation {
@@ -61,6 +63,7 @@ impl Variation {
             Variation::Large => "large",
             Variation::Occluder => "occluder",
             Variation::SteepTilt => "steep-tilt",
+            Variation::NoMarkers => "no-markers",
         }
     }
 
@@ -99,6 +102,9 @@ impl Variation {
             }
             Variation::SteepTilt => {
                 "calibration views 45–60° off the board's normal (the presets: 15–35°): circles foreshortened to ellipses of 1.4–2 : 1"
+            }
+            Variation::NoMarkers => {
+                "every circle of the board alike (no markers; robocal-session/2): its labels known up to the grid's half turn, resolved per view from the robot"
             }
         }
     }
@@ -174,6 +180,7 @@ impl Variation {
                     Some((Vector3::new(x, y, -0.1 * view), 0.8 * t.pitch_mm));
             }
             Variation::SteepTilt => cell.view_tilt_deg = [45.0, 60.0],
+            Variation::NoMarkers => cell.target.markers = None,
         }
     }
 }

@@ -13,9 +13,11 @@ use robocal_core::camera::Camera;
 use robocal_core::centroid_bias;
 use robocal_core::geometry::{Iso3, Plane};
 use robocal_core::point_model::{self, PointModel, sensitivity};
+use robocal_core::session::Target;
 use robocal_core::session::truth::Truth;
 use robocal_core::solve::joint::{self, Bound, Observations, Refined, Start, stripe_residual};
 use robocal_core::solve::params::NormalParam;
+use robocal_stages::handeye::symmetry;
 use robocal_stages::vocab::{Calibration, Scan};
 
 /// One scored quantity.
@@ -68,10 +70,32 @@ struct Truths {
 }
 
 /// Scores `cal` (and its `scan`, when it has one) against `truth` and computes the bound.
-/// Needs a robot session with truth for X and Z.
-pub fn score(cal: &Calibration, scan: Option<&Scan>, truth: &Truth) -> Result<Score, String> {
+/// Needs a robot session with truth for X and Z. On a board without markers (`target`) the
+/// calibration's world frame is the truth's turned by one of the grid's symmetries (which
+/// corner is circle (0, 0) is a choice): the truth is taken in that frame, the symmetry
+/// nearest the calibration's Z.
+pub fn score(
+    cal: &Calibration,
+    scan: Option<&Scan>,
+    truth: &Truth,
+    target: &Target,
+) -> Result<Score, String> {
     let (Some(xt), Some(zt)) = (&truth.hand_eye, &truth.robot_world) else {
         return Err("scoring needs a robot session (truth has no hand_eye / robot_world)".into());
+    };
+    let zt = &match (&target.markers, &cal.refined.hand_eye) {
+        (None, Some(h)) => symmetry::symmetries(target)
+            .iter()
+            .map(|s| zt * s.inverse())
+            .min_by(|a, b| {
+                let d = |z: &Iso3| {
+                    (z.translation.vector - h.z.translation.vector).norm()
+                        + z.rotation.angle_to(&h.z.rotation) * 1e3
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(*zt),
+        _ => *zt,
     };
     let robot = cal
         .robot

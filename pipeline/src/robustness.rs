@@ -126,7 +126,7 @@ pub fn session(
     };
     let truth = Truth::read(&dir.join("truth.yaml")).map_err(|e| e.to_string())?;
     let scan = cal.scan.as_ref().and_then(|s| s.as_deref().ok());
-    let s = score(&cal.calibration, scan, &truth)?;
+    let s = score(&cal.calibration, scan, &truth, &session.meta.target)?;
     let poses = &cal.calibration.poses;
     Ok(Outcome::Calibrated {
         score: Box::new(s),

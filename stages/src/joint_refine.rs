@@ -93,10 +93,20 @@ pub fn calibration(session_id: &str, s: &Inputs<'_>, params: &Params) -> Result<
             .and_then(|h| h.dropped.get(v).cloned().flatten())
     };
     let used: Vec<usize> = (0..all.len()).filter(|&v| left_out(v).is_none()).collect();
-    let views: &Vec<_> = &used.iter().map(|&v| all[v].clone()).collect();
+    // A board without markers: each view's labels as `handeye` resolved them from the robot.
+    let relabel = |v: usize| {
+        s.hand_eye
+            .filter(|_| s.robot.is_some())
+            .and_then(|h| h.relabel.get(v).copied())
+            .unwrap_or_else(Iso3::identity)
+    };
+    let views: &Vec<_> = &used
+        .iter()
+        .map(|&v| crate::vocab::relabel_view(&all[v], &relabel(v)))
+        .collect();
     let own_poses = Poses(
         used.iter()
-            .filter_map(|&v| s.poses.0.get(v).copied())
+            .filter_map(|&v| Some(s.poses.0.get(v)? * relabel(v).inverse()))
             .collect(),
     );
     // The plane's kept stripe centres are what the joint model sees.

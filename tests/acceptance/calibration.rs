@@ -29,7 +29,8 @@ fn paper_session_within_its_bound() {
     let calibrated = calibrate(&dir, Overrides::default()).expect("calibrates");
     let truth = Truth::read(&dir.join("truth.yaml")).expect("truth");
     let scan = calibrated.scan.as_ref().and_then(|s| s.as_deref().ok());
-    let s = score(&calibrated.calibration, scan, &truth).expect("scores");
+    let target = Session::read(&dir).expect("reads").meta.target;
+    let s = score(&calibrated.calibration, scan, &truth, &target).expect("scores");
     for f in &s.figures {
         eprintln!(
             "{}: error {:.3e} {}, bound {:.3e}",

@@ -7,6 +7,7 @@ mod configs;
 mod drift;
 mod faults;
 mod kinematics;
+mod markerless;
 mod pipeline;
 mod real_data;
 mod robustness;

@@ -72,7 +72,8 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
             .map_err(|f| anyhow::anyhow!("seed {seed}: {}: {}", f.stage, f.error))?;
         let truth = Truth::read(&dir.join("truth.yaml"))?;
         let scan = cal.scan.as_ref().and_then(|s| s.as_deref().ok());
-        let s = score(&cal.calibration, scan, &truth).map_err(anyhow::Error::msg)?;
+        let s = score(&cal.calibration, scan, &truth, &session.meta.target)
+            .map_err(anyhow::Error::msg)?;
         eprintln!(
             "seed {seed}: circle noise {:.4} px, stripe noise {:.4} px, scan noise {:.4} mm; {}",
             s.circle_noise_px,

@@ -65,7 +65,7 @@ pub struct Args {
     pub sensor: String,
     /// Variations of the preset, comma-separated (light-on-dark, dim-ambient, off-board,
     /// sphere-in-view, ghost, 16-bit, jpeg, blur, noise-4x, small, large, occluder,
-    /// steep-tilt; docs/simulator.md says what each does).
+    /// steep-tilt, no-markers; docs/simulator.md says what each does).
     #[arg(long, value_delimiter = ',')]
     pub variation: Vec<String>,
 }

@@ -190,11 +190,6 @@ pub(super) fn label(
     let mut sorted = score.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
-    let Some(markers) = &target.markers else {
-        return Err("session.yaml names no markers, so the grid's orientation is ambiguous".into());
-    };
-    let ratio = markers.diameter_mm / target.diameter_mm;
-    let is_marker: Vec<bool> = score.iter().map(|s| s / median > ratio).collect();
     let (ni, nj) = (
         cells.iter().map(|c| c.0.0).max().unwrap_or(0) + 1,
         cells.iter().map(|c| c.0.1).max().unwrap_or(0) + 1,
@@ -207,6 +202,11 @@ pub(super) fn label(
         ("180°", |i, j, ni, nj| (ni - 1 - i, nj - 1 - j), false),
         ("270°", |i, j, _, nj| (nj - 1 - j, i), true),
     ];
+    let Some(markers) = &target.markers else {
+        return without_markers(blobs, &cells, (ni, nj), &rotations, target);
+    };
+    let ratio = markers.diameter_mm / target.diameter_mm;
+    let is_marker: Vec<bool> = score.iter().map(|s| s / median > ratio).collect();
     let mut matches = Vec::new();
     for (name, f, swaps) in rotations {
         let dims = if swaps { (nj, ni) } else { (ni, nj) };
@@ -241,6 +241,58 @@ pub(super) fn label(
             several.len()
         )),
     }
+}
+
+/// Labels without markers: known up to the grid's rotational symmetry, so the whole grid must
+/// be in view; of the rotations that fit its shape, the one that puts circle (0, 0) nearest
+/// the image's top-left corner (smallest u + v) is taken. A robot session resolves the rest
+/// per view from the robot (`handeye`); a bench session needs nothing more.
+fn without_markers(
+    blobs: &[Blob],
+    cells: &[((i32, i32), usize)],
+    (ni, nj): (i32, i32),
+    rotations: &[(&str, Rotation, bool); 4],
+    target: &Target,
+) -> std::result::Result<Vec<(u32, u32, usize)>, String> {
+    let n_grid = (target.rows * target.cols) as usize;
+    let (cols, rows) = (target.cols as i32, target.rows as i32);
+    if cells.len() != n_grid {
+        return Err(format!(
+            "without markers the whole grid must be in view to label it: {} of the {} × {} circles were found",
+            cells.len(),
+            target.rows,
+            target.cols
+        ));
+    }
+    let mut best: Option<(f64, Rotation)> = None;
+    for (_, f, swaps) in rotations {
+        let dims = if *swaps { (nj, ni) } else { (ni, nj) };
+        if dims != (cols, rows) {
+            continue;
+        }
+        let origin = cells
+            .iter()
+            .find(|((i, j), _)| f(*i, *j, ni, nj) == (0, 0))
+            .map(|(_, b)| blobs[*b].centroid.x + blobs[*b].centroid.y);
+        if let Some(o) = origin
+            && best.is_none_or(|(b, _)| o < b)
+        {
+            best = Some((o, *f));
+        }
+    }
+    let Some((_, f)) = best else {
+        return Err(format!(
+            "the grid found is {ni} × {nj} cells, not the {} × {} of session.yaml",
+            target.cols, target.rows
+        ));
+    };
+    Ok(cells
+        .iter()
+        .map(|((i, j), b)| {
+            let (c, r) = f(*i, *j, ni, nj);
+            (r as u32, c as u32, *b)
+        })
+        .collect())
 }
 
 /// |det ∂H/∂p| at p: image area of a unit lattice cell there.

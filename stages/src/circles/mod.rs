@@ -10,7 +10,10 @@
 //! 3. **Labels.** The lattice is oriented as the image (images are never mirrored), which leaves
 //!    four rotations; the markers (larger circles, found by their area relative to the local
 //!    scale of the lattice homography) pick the one that matches session.yaml. None or several
-//!    matching rotations reject the view, with the reason.
+//!    matching rotations reject the view, with the reason. Without markers (robocal-session/2)
+//!    the whole grid must be in view, and of the rotations that fit its shape the one with
+//!    circle (0, 0) nearest the image's top-left is taken: a robot session's `handeye`
+//!    resolves the grid's symmetry per view from the robot.
 //! 4. **Centroids.** The gravity method of the paper: the centroid of the blob's contrast
 //!    `1 − I/b(u, v)` over the blob's ellipse dilated by the blur margin, with the background
 //!    `b` a plane fitted to a ring around it, so an illumination gradient does not pull it.

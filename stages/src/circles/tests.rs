@@ -433,3 +433,59 @@ fn a_view_without_visible_markers_is_rejected_with_the_reason() {
     let e = detect(&blank, &t, &Params::default()).expect_err("nothing");
     assert!(e.contains("circle-like blobs"), "{e}");
 }
+
+/// Without markers in session.yaml: every rotation of the board is labelled up to the grid's
+/// 180° symmetry, circle (0, 0) nearest the image's top-left, the centres as with markers.
+#[test]
+fn a_grid_without_markers_is_labelled_up_to_its_symmetry() {
+    let t = Target {
+        markers: None,
+        ..target()
+    };
+    for turn in 0..4 {
+        let (img, truth) = render(&t, turn, true);
+        let found = detect(&img, &t, &Params::default()).expect("detected");
+        assert_eq!(found.len(), 35, "turn {turn}");
+        let origin = found
+            .iter()
+            .find(|c| (c.row, c.col) == (0, 0))
+            .expect("(0, 0)");
+        let far = found
+            .iter()
+            .find(|c| (c.row, c.col) == (4, 6))
+            .expect("(4, 6)");
+        assert!(
+            origin.pixel.sum() < far.pixel.sum(),
+            "turn {turn}: (0, 0) at {:?}",
+            origin.pixel
+        );
+        // The labels are the truth's or its 180° turn: each circle at one of the two.
+        let same = found
+            .iter()
+            .all(|c| (c.pixel - truth[&(c.row, c.col)]).norm() < 0.05);
+        let turned = found
+            .iter()
+            .all(|c| (c.pixel - truth[&(4 - c.row, 6 - c.col)]).norm() < 0.05);
+        assert!(same != turned, "turn {turn}: same {same}, turned {turned}");
+    }
+}
+
+/// Without markers a partial grid cannot be labelled: the view is refused with the reason.
+#[test]
+fn a_partial_grid_without_markers_is_refused() {
+    let t = Target {
+        markers: None,
+        ..target()
+    };
+    let (img, _) = render(&t, 0, true);
+    // Cover the right-hand column of circles (x > 310 px) with board grey.
+    let cut = Gray::from_fn(img.width, img.height, 255.0, |u, v| {
+        if u > 310 {
+            230.0
+        } else {
+            img.data[v * img.width + u]
+        }
+    });
+    let e = detect(&cut, &t, &Params::default()).expect_err("partial");
+    assert!(e.contains("30 of 35 circles"), "{e}");
+}

@@ -27,6 +27,21 @@ pub struct HandEye {
     /// Per view of the input, why its robot pose was left out (it disagrees with the others');
     /// `linear` and `refined` are of the views kept.
     pub dropped: Vec<Option<super::views::Dropped>>,
+    /// Per view of the input, the board symmetry (world → world) its labels were turned by:
+    /// the identity with markers; without them, what the robot resolved (`handeye`'s
+    /// symmetry.rs). `refined` is of the relabelled views; `joint_refine` relabels the same.
+    pub relabel: Vec<Iso3>,
+}
+
+/// A view's observations relabelled by the board symmetry `s` (world → world): each circle's
+/// world point p becomes s·p (the view's own pose T_C←W becomes T_C←W·s⁻¹).
+pub fn relabel_view(view: &ViewObs, s: &Iso3) -> ViewObs {
+    let mut out = view.clone();
+    for w in &mut out.world_mm {
+        let p = s * nalgebra::Point3::new(w.x, w.y, 0.0);
+        *w = Vector2::new(p.x, p.y);
+    }
+    out
 }
 
 /// The calibration of a session.

@@ -35,7 +35,7 @@ pub mod scan;
 pub mod source;
 pub mod views;
 
-pub use calibration::{Calibration, HandEye};
+pub use calibration::{Calibration, HandEye, relabel_view};
 pub use camera::{CameraEstimate, Poses};
 pub use images::{ImagePaths, Images};
 pub use laser::{LaserPlane, StripeCentres};

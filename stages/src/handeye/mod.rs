@@ -30,7 +30,11 @@ use robocal_core::solve::joint::{self, Observations, Start};
 
 use crate::stage::{Ctx, Stage};
 use crate::vocab::views::reasons;
-use crate::vocab::{CameraEstimate, Dropped, HandEye as Output, Poses, RobotPoses, Views};
+
+pub mod symmetry;
+use crate::vocab::{
+    CameraEstimate, Dropped, HandEye as Output, Poses, RobotPoses, Views, relabel_view,
+};
 use crate::{Error, Result};
 
 /// Parameters of `handeye`.
@@ -471,18 +475,70 @@ impl Stage for HandEye {
     type Outputs = Outputs;
 
     fn run(ctx: &Ctx<'_>, params: &Params, i: Inputs<'_>) -> Result<Outputs> {
+        let target = &ctx.session.meta.target;
         let views = &i.views.views;
-        Ok(Outputs {
-            hand_eye: solve(
-                &i.camera.camera,
+        let robot = i.robot.for_views(views, Self::KIND)?;
+        let centre = board_centre(target);
+        let camera = &i.camera.camera;
+        if target.markers.is_some() {
+            let mut out = solve(
+                camera,
                 i.camera.rms_px,
                 views,
-                &i.robot.for_views(views, Self::KIND)?,
+                &robot,
                 &i.poses.0,
-                board_centre(&ctx.session.meta.target),
+                centre,
                 params,
-            )?,
-        })
+            )?;
+            out.relabel = vec![Iso3::identity(); views.len()];
+            return Ok(Outputs { hand_eye: out });
+        }
+        // No markers: each view's labelling from the robot (symmetry.rs); the views whose
+        // labellings fit alike are left out, named.
+        let syms = symmetry::symmetries(target);
+        let linear_xz = |r: &[Iso3], c: &[Iso3]| linear(r, c, params).ok();
+        let (choice, ambiguous) = symmetry::resolve(&robot, &i.poses.0, &syms, centre, linear_xz);
+        let relabel: Vec<Iso3> = choice.iter().map(|&k| syms[k]).collect();
+        let kept: Vec<usize> = (0..views.len())
+            .filter(|&v| ambiguous[v].is_none())
+            .collect();
+        let relabelled: Vec<ViewObs> = kept
+            .iter()
+            .map(|&v| relabel_view(&views[v], &relabel[v]))
+            .collect();
+        let poses: Vec<Iso3> = kept
+            .iter()
+            .map(|&v| i.poses.0[v] * relabel[v].inverse())
+            .collect();
+        let robot_kept: Vec<Iso3> = kept.iter().map(|&v| robot[v]).collect();
+        let mut out = solve(
+            camera,
+            i.camera.rms_px,
+            &relabelled,
+            &robot_kept,
+            &poses,
+            centre,
+            params,
+        )?;
+        let mut dropped: Vec<Option<Dropped>> = ambiguous
+            .iter()
+            .map(|a| {
+                a.map(|(best, second)| {
+                    Dropped::new(
+                        Self::KIND,
+                        format!(
+                            "the board has no markers, and two labellings of its grid fit the robot alike (misfits {best:.3} and {second:.3} mm at the board's centre and lever): add markers to the board, or turn the board further in this pose"
+                        ),
+                    )
+                })
+            })
+            .collect();
+        for (k, &v) in kept.iter().enumerate() {
+            dropped[v] = out.dropped.get(k).cloned().flatten();
+        }
+        out.dropped = dropped;
+        out.relabel = relabel;
+        Ok(Outputs { hand_eye: out })
     }
 }
 
@@ -508,6 +564,7 @@ pub fn solve(
     params: &Params,
 ) -> Result<Output> {
     let ids: Vec<usize> = views.iter().map(|v| v.pose).collect();
+    let n_views = views.len();
     // Below half a pixel's footprint on the board no pose is told off: a few poses fit
     // each other to far within their noise by chance (three of them exactly).
     let k = camera.intrinsics;
@@ -552,6 +609,7 @@ pub fn solve(
             chain_rms_px,
             max_rms_ratio: params.max_rms_ratio,
             dropped,
+            relabel: vec![Iso3::identity(); n_views],
         });
     }
     let (x, z, cov) = refine_pose_space(&robot, &poses, linear, board_centre_mm)?;
@@ -585,5 +643,6 @@ pub fn solve(
         chain_rms_px,
         max_rms_ratio: params.max_rms_ratio,
         dropped,
+        relabel: vec![Iso3::identity(); n_views],
     })
 }
