@@ -11,6 +11,9 @@ pub struct Args {
     /// Session directories (each holds a session.yaml).
     #[arg(required = true)]
     pub sessions: Vec<PathBuf>,
+    /// Read the files only: do not decode the board images to count the usable views.
+    #[arg(long)]
+    pub no_detect: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -30,6 +33,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 );
                 for line in conventions(&s) {
                     println!("  {line}");
+                }
+                if !args.no_detect {
+                    for line in usable_views(&s) {
+                        println!("  {line}");
+                    }
                 }
             }
             Err(e) => {
@@ -119,6 +127,38 @@ pub fn conventions(s: &Session) -> Vec<String> {
     out
 }
 
+/// How many board images the circles stage (at its defaults) finds and labels the grid in,
+/// and why each other one fails: what a calibration would have to work with.
+pub fn usable_views(s: &Session) -> Vec<String> {
+    use rayon::prelude::*;
+    let params = robocal_stages::circles::Params::default();
+    let (w, h) = (s.meta.width, s.meta.height);
+    let found: Vec<Result<usize, String>> = s
+        .poses
+        .par_iter()
+        .map(|p| {
+            let d = robocal_core::decode::decode(&p.board_image, w, h, &Default::default())
+                .map_err(|e| e.to_string())?;
+            robocal_stages::circles::detect(&d.image, &s.meta.target, &params).map(|c| c.len())
+        })
+        .collect();
+    let usable = found.iter().filter(|r| r.is_ok()).count();
+    let mut out = vec![format!(
+        "views: the grid found and labelled in {usable} of {} board images (circles stage, default parameters)",
+        s.poses.len()
+    )];
+    for (p, r) in s.poses.iter().zip(&found) {
+        if let Err(why) = r {
+            out.push(format!(
+                "pose {} ({}): {why}",
+                p.index,
+                p.board_image.display()
+            ));
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -145,6 +185,35 @@ mod tests {
             lines.last().map(String::as_str),
             Some("flange positions span 1033.9 mm")
         );
+    }
+
+    /// Every board image of the real rct session is usable; a broken one is named with why.
+    #[test]
+    fn usable_views_are_counted_and_the_others_named() {
+        let s = rct();
+        let lines = usable_views(&s);
+        assert_eq!(
+            lines[0],
+            "views: the grid found and labelled in 15 of 15 board images (circles stage, default parameters)"
+        );
+        let tmp = tempfile::tempdir().expect("tmp");
+        let dir = tmp.path().join("rct");
+        let copy = |from: &std::path::Path, to: &std::path::Path| {
+            std::fs::create_dir_all(to).expect("mkdir");
+            for e in std::fs::read_dir(from).expect("dir").flatten() {
+                if e.path().is_file() {
+                    std::fs::copy(e.path(), to.join(e.file_name())).expect("copy");
+                }
+            }
+        };
+        copy(&s.dir, &dir);
+        copy(&s.dir.join("board"), &dir.join("board"));
+        let first = &s.poses[0].board_image;
+        let name = first.file_name().expect("name");
+        std::fs::write(dir.join("board").join(name), b"not a png").expect("write");
+        let lines = usable_views(&Session::read(&dir).expect("reads"));
+        assert!(lines[0].contains("in 14 of 15"), "{lines:?}");
+        assert!(lines[1].starts_with("pose 0 ("), "{lines:?}");
     }
 
     /// Metres written under `x_mm`: the positions span about a metre in millimetres' place.
