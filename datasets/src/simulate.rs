@@ -11,9 +11,10 @@ use image::{ImageBuffer, Luma};
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 use robocal_core::geometry::Iso3;
+use robocal_core::session::layout::FlangeLayout;
 use robocal_core::session::truth::{Noise, Sphere, Truth};
 use robocal_core::session::write::{
-    PoseRow, ScanRow, poses_csv, scan_csv, session_yaml, truth_yaml,
+    PoseRow, ScanRow, poses_csv_in, scan_csv_in, session_yaml, truth_yaml,
 };
 use robocal_core::session::{Robot, RobotPose, SessionMeta, Timestamp};
 
@@ -71,6 +72,9 @@ pub struct Options {
     pub bits: u8,
     pub image_format: ImageFormat,
     pub variant: Variant,
+    /// How a `Flange` session writes its poses (robocal-session/2 for any but the quaternion
+    /// in millimetres), as the controllers of real cells do.
+    pub pose_layout: FlangeLayout,
     pub recorded_at: Timestamp,
     pub station: String,
     pub sensor: String,
@@ -92,6 +96,7 @@ impl Options {
             bits: 8,
             image_format: ImageFormat::Png,
             variant: Variant::Joints,
+            pose_layout: FlangeLayout::QUATERNION_MM,
             recorded_at: Timestamp::from_unix(1_796_090_400), // 2026-12-01T02:00:00Z
             station: "cell-1".into(),
             sensor: "ls-01".into(),
@@ -215,8 +220,10 @@ pub fn plan(cell: &Cell, opts: &Options) -> Result<Plan> {
     }
 
     let meta = SessionMeta {
-        // A board without markers on a robot needs robocal-session/2.
-        format_version: if robot && cell.target.markers.is_none() {
+        // A board without markers on a robot, or a pose layout of version 2, needs /2.
+        format_version: if robot && cell.target.markers.is_none()
+            || opts.variant == Variant::Flange && opts.pose_layout.since_version() > 1
+        {
             2
         } else {
             1
@@ -313,15 +320,18 @@ fn render_into(cell: &Cell, opts: &Options, plan: &Plan, dir: &Path) -> Result<(
         })?;
     let files = [
         ("session.yaml", session_yaml(&plan.meta)),
-        ("poses.csv", poses_csv(&plan.pose_rows)),
+        ("poses.csv", poses_csv_in(&plan.pose_rows, opts.pose_layout)),
         ("truth.yaml", truth_yaml(&plan.truth)),
     ];
     for (name, text) in files {
         fs::write(dir.join(name), text).map_err(io(&dir.join(name)))?;
     }
     if !plan.scan_rows.is_empty() {
-        fs::write(dir.join("scan.csv"), scan_csv(&plan.scan_rows))
-            .map_err(io(&dir.join("scan.csv")))?;
+        fs::write(
+            dir.join("scan.csv"),
+            scan_csv_in(&plan.scan_rows, opts.pose_layout),
+        )
+        .map_err(io(&dir.join("scan.csv")))?;
     }
     Ok(())
 }

@@ -1,4 +1,4 @@
-//! The real third-party session in datasets/real passes the reader.
+//! The real third-party session in datasets/real, and the pose layouts of robocal-session/2 on it and on simulated sessions.
 
 use robocal_acceptance::real_data;
 use robocal_core::session::layout::FlangeLayout;
@@ -273,5 +273,57 @@ fn a_simulated_flange_session_gives_the_same_x_and_z_in_every_pose_layout() {
     assert!(
         to_recorded < 1e-9,
         "against the recorded file: {to_recorded:e}"
+    );
+}
+
+/// A simulated flange session with a scan, written by the simulator in KUKA's A,B,C with
+/// metres and in the quaternion with millimetres (the same seed: the same images): the same
+/// X, Z and sphere, 1e-9 relative. scan.csv goes through the layout too.
+#[test]
+fn a_scan_session_in_kukas_layout_measures_the_same_sphere() {
+    use robocal_core::geometry::pose_difference;
+    use robocal_core::session::layout::{LengthUnit, RotationColumns};
+    use robocal_datasets::preset::Cell;
+    use robocal_datasets::simulate::{Options, Variant, write_session};
+    let work = tempfile::tempdir().expect("tmp");
+    let cell = Cell::preset("paper").expect("preset");
+    let run = |layout: FlangeLayout, station: &str| {
+        let mut opts = Options::new(9);
+        opts.variant = Variant::Flange;
+        opts.poses = 6;
+        opts.scan_frames = 12;
+        opts.pose_layout = layout;
+        opts.station = station.into();
+        let dir = write_session(&cell, &opts, work.path()).expect("simulates");
+        let s = Session::read(&dir).expect("reads");
+        assert_eq!(s.robot_columns, RobotColumns::Flange(layout));
+        let c = robocal_acceptance::calibrate(&dir, Default::default()).expect("calibrates");
+        let xz = c.calibration.refined.hand_eye.as_ref().expect("X, Z");
+        let (x, z) = (xz.x, xz.z);
+        let sphere = c
+            .scan
+            .as_ref()
+            .and_then(|s| s.as_deref().ok())
+            .expect("a sphere")
+            .sphere
+            .clone();
+        (x, z, sphere)
+    };
+    let (x0, z0, s0) = run(FlangeLayout::QUATERNION_MM, "quaternion");
+    let kuka = FlangeLayout {
+        rotation: RotationColumns::Abc,
+        unit: LengthUnit::Metre,
+    };
+    let (x, z, s) = run(kuka, "kuka");
+    for (name, a, b) in [("X", x, x0), ("Z", z, z0)] {
+        let (dr, dt) = pose_difference(&a, &b);
+        let rel = dt / b.translation.vector.norm();
+        assert!(rel < 1e-9 && dr < 1e-9, "{name}: {rel:e}, {dr:e} rad");
+    }
+    let dc = (s.center_mm - s0.center_mm).norm() / s0.center_mm.coords.norm();
+    let dd = (s.diameter_mm - s0.diameter_mm).abs() / s0.diameter_mm;
+    assert!(
+        dc < 1e-9 && dd < 1e-9,
+        "sphere: centre {dc:e}, diameter {dd:e}"
     );
 }

@@ -5,10 +5,25 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use robocal_core::session::Timestamp;
+use robocal_core::session::layout::{FlangeLayout, LengthUnit, RotationColumns};
 use robocal_datasets::preset::{Cell, PRESETS};
 use robocal_datasets::scenario::Scenario;
 use robocal_datasets::simulate::{Options, Variant, write_session};
 use robocal_datasets::variation::{Variation, apply_all};
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum LayoutArg {
+    /// x,y,z and qw,qx,qy,qz (ABB).
+    Quaternion,
+    /// W,P,R in degrees (FANUC, Yaskawa).
+    Wpr,
+    /// A,B,C in degrees (KUKA).
+    Abc,
+    /// A rotation vector in radians (UR).
+    Rotvec,
+    /// The 3×4 matrix [R | t], row by row.
+    Matrix,
+}
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
 pub enum VariantArg {
@@ -56,6 +71,12 @@ pub struct Args {
     pub bits: u8,
     #[arg(long, value_enum, default_value_t = VariantArg::Joints)]
     pub variant: VariantArg,
+    /// How `--variant flange` writes the poses (docs/session-format.md, "Robot columns").
+    #[arg(long, value_enum, default_value_t = LayoutArg::Quaternion)]
+    pub pose_layout: LayoutArg,
+    /// Flange positions in metres (`x_m,y_m,z_m`) rather than millimetres.
+    #[arg(long)]
+    pub metres: bool,
     /// RFC 3339 recording time (default 2026-12-01T02:00:00Z).
     #[arg(long)]
     pub recorded_at: Option<String>,
@@ -108,6 +129,20 @@ pub fn run(a: Args) -> anyhow::Result<ExitCode> {
         VariantArg::Joints => Variant::Joints,
         VariantArg::Flange => Variant::Flange,
         VariantArg::Bench => Variant::Bench,
+    };
+    opts.pose_layout = FlangeLayout {
+        rotation: match a.pose_layout {
+            LayoutArg::Quaternion => RotationColumns::Quaternion,
+            LayoutArg::Wpr => RotationColumns::Wpr,
+            LayoutArg::Abc => RotationColumns::Abc,
+            LayoutArg::Rotvec => RotationColumns::RotationVector,
+            LayoutArg::Matrix => RotationColumns::Matrix,
+        },
+        unit: if a.metres {
+            LengthUnit::Metre
+        } else {
+            LengthUnit::Millimetre
+        },
     };
     if let Some(t) = &a.recorded_at {
         opts.recorded_at = Timestamp::parse(t)
