@@ -251,4 +251,52 @@ mod tests {
             .collect();
         assert!(common.iter().all(|&k| k == common[0]), "{common:?}");
     }
+
+    /// A view whose robot pose puts its board a quarter turn from what it sees (halfway
+    /// between the two labellings of a 6 × 8 grid) is named ambiguous; the others resolve.
+    #[test]
+    fn a_view_halfway_between_two_labellings_is_named() {
+        let t = target(6, 8);
+        let syms = symmetries(&t);
+        let centre = Point3::new(35.0, 25.0, 0.0);
+        let x = pose([0.1, -0.2, 1.5], [10.0, -20.0, 80.0]);
+        let z = pose([3.0, 0.1, 0.0], [700.0, 50.0, 0.0]);
+        let mut robot: Vec<Iso3> = (0..7)
+            .map(|i| {
+                let f = f64::from(i);
+                pose(
+                    [3.1 + 0.1 * f.sin(), 0.2 * f.cos(), 0.3 * (0.7 * f).sin()],
+                    [600.0 + 20.0 * f, 40.0 * f.sin(), 300.0 + 10.0 * f.cos()],
+                )
+            })
+            .collect();
+        let seen: Vec<Iso3> = robot
+            .iter()
+            .map(|a| x.inverse() * a.inverse() * z)
+            .collect();
+        // The quarter turn about the board's centre; view 4's robot sees the board turned so.
+        let c = centre.coords;
+        let quarter = Translation3::from(c)
+            * Iso3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+            )
+            * Translation3::from(-c);
+        robot[4] = z * quarter * seen[4].inverse() * x.inverse();
+        let solve = |r: &[Iso3], c: &[Iso3]| {
+            super::super::linear(r, c, &super::super::Params::default()).ok()
+        };
+        let (choice, ambiguous) = resolve(&robot, &seen, &syms, centre, solve);
+        assert!(ambiguous[4].is_some(), "{ambiguous:?}");
+        assert_eq!(
+            ambiguous.iter().filter(|a| a.is_some()).count(),
+            1,
+            "{ambiguous:?}"
+        );
+        let k0 = choice[0];
+        assert!(
+            choice.iter().enumerate().all(|(i, &k)| i == 4 || k == k0),
+            "{choice:?}"
+        );
+    }
 }
