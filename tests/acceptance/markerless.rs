@@ -137,3 +137,60 @@ fn a_bench_session_without_markers_calibrates() {
     );
     assert!(cal.calibration.refined.plane.is_some());
 }
+
+/// The real rct session (a square 10 × 10 grid: four labellings, a real robot 6.5 mm off its
+/// images) read as if its board had no marker: every view labelled from the robot and used,
+/// and the same camera, X and Z (Z up to the grid's turn) as with the marker, within 0.25 of
+/// their sds (measured: fu 0.07, v0 0.14, X 0.02 sd). The only difference is the marker
+/// circle, as large as the pitch: its centroid bias is now corrected for the ordinary radius.
+#[test]
+fn the_real_rct_session_without_its_marker_calibrates_alike() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = robocal_acceptance::real_data().join("rct-circlegrid-10x10");
+    let bare = tmp.path().join("rct-bare");
+    robocal_acceptance::copy_dir(&dir, &bare);
+    let yaml = std::fs::read_to_string(dir.join("session.yaml")).expect("yaml");
+    let without = yaml
+        .replace(
+            "  markers:\n    cells: [[0, 0]]\n    diameter_mm: 25.4\n",
+            "",
+        )
+        .replace("robocal-session/1", "robocal-session/2");
+    assert_ne!(without.len(), yaml.len());
+    std::fs::write(bare.join("session.yaml"), without).expect("write");
+    let a = calibrate(&dir, Overrides::default()).expect("with the marker");
+    let b = calibrate(&bare, Overrides::default()).expect("without");
+    let (a, b) = (&a.calibration, &b.calibration);
+    assert!(
+        b.poses.iter().all(|p| p.rejected.is_none()),
+        "every view used"
+    );
+    let (ka, kb) = (a.camera().intrinsics, b.camera().intrinsics);
+    let sd = &a.refined.camera_sd;
+    for (name, x, y, s) in [
+        ("fu", ka.fu, kb.fu, sd[0]),
+        ("fv", ka.fv, kb.fv, sd[1]),
+        ("u0", ka.u0, kb.u0, sd[2]),
+        ("v0", ka.v0, kb.v0, sd[3]),
+    ] {
+        assert!((x - y).abs() < 0.25 * s, "{name}: {x} against {y} (sd {s})");
+    }
+    let ha = a.refined.hand_eye.as_ref().expect("X, Z");
+    let hb = b.refined.hand_eye.as_ref().expect("X, Z");
+    let max = |s: &[f64]| s.iter().fold(0.0f64, |m, x| m.max(*x));
+    let (dr, dt) = pose_difference(&hb.x, &ha.x);
+    assert!(
+        dr < 0.25 * max(&ha.x_sd[..3]) && dt < 0.25 * max(&ha.x_sd[3..]),
+        "X: {dr} rad, {dt} mm"
+    );
+    let target = Session::read(&bare).expect("reads").meta.target;
+    let (dr, dt) = robocal_stages::handeye::symmetry::symmetries(&target)
+        .iter()
+        .map(|s| pose_difference(&hb.z, &(ha.z * s.inverse())))
+        .min_by(|p, q| p.1.total_cmp(&q.1))
+        .expect("four");
+    assert!(
+        dr < 0.25 * max(&ha.z_sd[..3]) && dt < 0.25 * max(&ha.z_sd[3..]),
+        "Z: {dr} rad, {dt} mm"
+    );
+}
