@@ -80,7 +80,7 @@ pub fn conventions(s: &Session) -> Vec<String> {
         None => {
             let turn = if t.rows == t.cols { "90°" } else { "180°" };
             format!(
-                "no markers: labels known up to a {turn} turn of the grid, which must be whole in view{}",
+                "no markers: labels known up to a {turn} turn of the grid, from its outer rows and columns{}",
                 if m.robot.is_some() {
                     "; resolved from the robot"
                 } else {

@@ -243,10 +243,11 @@ pub(super) fn label(
     }
 }
 
-/// Labels without markers: known up to the grid's rotational symmetry, so the whole grid must
-/// be in view; of the rotations that fit its shape, the one that puts circle (0, 0) nearest
-/// the image's top-left corner (smallest u + v) is taken. A robot session resolves the rest
-/// per view from the robot (`handeye`); a bench session needs nothing more.
+/// Labels without markers: known up to the grid's rotational symmetry, from the lattice's
+/// extent, so every outer row and column of the grid must show (circles hidden inside it are
+/// only not measured); of the rotations that fit its shape, the one that puts circle (0, 0)
+/// nearest the image's top-left corner (smallest u + v) is taken. A robot session resolves the
+/// rest per view from the robot (`handeye`); a bench session needs nothing more.
 fn without_markers(
     blobs: &[Blob],
     cells: &[((i32, i32), usize)],
@@ -254,16 +255,7 @@ fn without_markers(
     rotations: &[(&str, Rotation, bool); 4],
     target: &Target,
 ) -> std::result::Result<Vec<(u32, u32, usize)>, String> {
-    let n_grid = (target.rows * target.cols) as usize;
     let (cols, rows) = (target.cols as i32, target.rows as i32);
-    if cells.len() != n_grid {
-        return Err(format!(
-            "without markers the whole grid must be in view to label it: {} of the {} × {} circles were found",
-            cells.len(),
-            target.rows,
-            target.cols
-        ));
-    }
     let mut best: Option<(f64, Rotation)> = None;
     for (_, f, swaps) in rotations {
         let dims = if *swaps { (nj, ni) } else { (ni, nj) };
@@ -282,7 +274,7 @@ fn without_markers(
     }
     let Some((_, f)) = best else {
         return Err(format!(
-            "the grid found is {ni} × {nj} cells, not the {} × {} of session.yaml",
+            "without markers the grid's extent labels it, and the grid found is {ni} × {nj} cells, not the {} × {} of session.yaml",
             target.cols, target.rows
         ));
     };

@@ -11,7 +11,8 @@
 //!    four rotations; the markers (larger circles, found by their area relative to the local
 //!    scale of the lattice homography) pick the one that matches session.yaml. None or several
 //!    matching rotations reject the view, with the reason. Without markers (robocal-session/2)
-//!    the whole grid must be in view, and of the rotations that fit its shape the one with
+//!    the lattice's extent labels the grid (every outer row and column must show), and of
+//!    the rotations that fit its shape the one with
 //!    circle (0, 0) nearest the image's top-left is taken: a robot session's `handeye`
 //!    resolves the grid's symmetry per view from the robot.
 //! 4. **Centroids.** The gravity method of the paper: the centroid of the blob's contrast

@@ -489,3 +489,31 @@ fn a_partial_grid_without_markers_is_refused() {
     let e = detect(&cut, &t, &Params::default()).expect_err("partial");
     assert!(e.contains("30 of 35 circles"), "{e}");
 }
+
+/// Without markers, circles hidden inside the grid do not stop the labelling: the extent of
+/// the lattice fixes it. Here (2, 3), in the middle, is covered.
+#[test]
+fn a_grid_without_markers_with_a_hidden_circle_is_labelled() {
+    let t = Target {
+        markers: None,
+        ..target()
+    };
+    let (img, truth) = render(&t, 0, true);
+    let hole = truth[&(2, 3)];
+    let cut = Gray::from_fn(img.width, img.height, 255.0, |u, v| {
+        if (Vector2::new(u as f64, v as f64) - hole).norm() < 14.0 {
+            230.0
+        } else {
+            img.data[v * img.width + u]
+        }
+    });
+    let found = detect(&cut, &t, &Params::default()).expect("labelled");
+    assert_eq!(found.len(), 34);
+    assert!(found.iter().all(|c| (c.row, c.col) != (2, 3)));
+    assert!(
+        found
+            .iter()
+            .all(|c| (c.pixel - truth[&(c.row, c.col)]).norm() < 0.05
+                || (c.pixel - truth[&(4 - c.row, 6 - c.col)]).norm() < 0.05)
+    );
+}
