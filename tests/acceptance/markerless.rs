@@ -194,3 +194,53 @@ fn the_real_rct_session_without_its_marker_calibrates_alike() {
         "Z: {dr} rad, {dt} mm"
     );
 }
+
+/// The real rct images as a marker-less bench session (no robot, no marker): each view keeps
+/// the labelling the detector gives it, and the camera is the marker session's within 0.25 of
+/// its sds (the same figures as the robot session's reading above).
+#[test]
+fn the_real_rct_images_calibrate_as_a_bench_session_without_markers() {
+    let tmp = tempfile::tempdir().expect("tempdir");
+    let dir = robocal_acceptance::real_data().join("rct-circlegrid-10x10");
+    let bench = tmp.path().join("rct-bench");
+    robocal_acceptance::copy_dir(&dir, &bench);
+    let yaml = std::fs::read_to_string(dir.join("session.yaml")).expect("yaml");
+    let yaml: String = yaml
+        .replace(
+            "  markers:\n    cells: [[0, 0]]\n    diameter_mm: 25.4\n",
+            "",
+        )
+        .lines()
+        .filter(|l| !l.starts_with("robot:") && !l.starts_with("  model: unknown-6dof"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    std::fs::write(bench.join("session.yaml"), yaml).expect("write");
+    let poses = std::fs::read_to_string(dir.join("poses.csv")).expect("poses");
+    let poses: String = poses
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            format!("{},{}\n", f[0], f[f.len() - 1])
+        })
+        .collect();
+    std::fs::write(bench.join("poses.csv"), poses).expect("write");
+    let s = Session::read(&bench).unwrap_or_else(|e| panic!("{e}"));
+    assert!(s.meta.robot.is_none() && s.meta.target.markers.is_none());
+    let a = calibrate(&dir, Overrides::default()).expect("with the marker");
+    let b = calibrate(&bench, Overrides::default()).expect("bench, no marker");
+    let (a, b) = (&a.calibration, &b.calibration);
+    assert!(
+        b.poses.iter().all(|p| p.rejected.is_none()),
+        "every view used"
+    );
+    let (ka, kb) = (a.camera().intrinsics, b.camera().intrinsics);
+    let sd = &a.refined.camera_sd;
+    for (name, x, y, s) in [
+        ("fu", ka.fu, kb.fu, sd[0]),
+        ("fv", ka.fv, kb.fv, sd[1]),
+        ("u0", ka.u0, kb.u0, sd[2]),
+        ("v0", ka.v0, kb.v0, sd[3]),
+    ] {
+        assert!((x - y).abs() < 0.25 * s, "{name}: {x} against {y} (sd {s})");
+    }
+}
