@@ -114,6 +114,23 @@ fn a_robot_session_without_markers_resolves_the_labels_from_the_robot() {
             er < 4.0 * sd_rot(&hb.z_sd) && et < 4.0 * sd_t(&hb.z_sd),
             "{preset}: Z truth"
         );
+        // Another night of the same cell (other poses, other noise): the same world frame,
+        // so Z itself, not a turn of it, agrees with the first night's (within 4 combined
+        // sds; a turn is 180°).
+        opts.seed += 100;
+        opts.station = format!("{preset}-bare-night-2");
+        let night = write_session(&bare_cell(preset), &opts, tmp.path()).expect("simulates");
+        let n2 = calibrate(&night, Overrides::default()).expect("night 2");
+        let h2 = n2.calibration.refined.hand_eye.as_ref().expect("X, Z");
+        let (dr, dt) = pose_difference(&h2.z, &hb.z);
+        let (sr, st) = (
+            sd_rot(&hb.z_sd).hypot(sd_rot(&h2.z_sd)),
+            sd_t(&hb.z_sd).hypot(sd_t(&h2.z_sd)),
+        );
+        assert!(
+            dr < 4.0 * sr && dt < 4.0 * st,
+            "{preset}: night 2's Z is {dr} rad, {dt} mm from night 1's"
+        );
     }
 }
 

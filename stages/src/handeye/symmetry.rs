@@ -17,6 +17,10 @@
 //!    one that puts its board nearest where the robot says (centre displacement plus the
 //!    rotation at the lever, mm). A view whose two best labellings fit within a factor
 //!    [`AMBIGUOUS_RATIO`] is ambiguous: named, and left out by the caller.
+//! 3. **One frame every night.** Of the grid's turns of the whole session, the one whose
+//!    world x axis points nearest the robot base's +x is taken, so that a board that stays in
+//!    the cell gets the same Z night after night (and drift sees no 180° steps), whichever
+//!    view the invariants started from.
 
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use robocal_core::geometry::Iso3;
@@ -129,6 +133,25 @@ pub fn resolve(
     };
     let mut choice = vec![0; n];
     let mut ambiguous = vec![None; n];
+    // Step 3: the session's turn whose world x axis lies nearest the base's +x.
+    let global = (0..syms.len())
+        .max_by(|&a, &b| {
+            let along_x = |k: usize| ((z * syms[k].inverse()).rotation * Vector3::x()).x;
+            along_x(a).total_cmp(&along_x(b))
+        })
+        .unwrap_or(0);
+    let compose = |k: usize| {
+        let g = syms[global] * syms[k];
+        (0..syms.len())
+            .min_by(|&a, &b| {
+                let d = |i: usize| {
+                    let (r, t) = robocal_core::geometry::pose_difference(&syms[i], &g);
+                    r + t
+                };
+                d(a).total_cmp(&d(b))
+            })
+            .unwrap_or(k)
+    };
     for j in 0..n {
         let chain = x.inverse() * robot[j].inverse() * z;
         let mut fits: Vec<(usize, f64)> = syms
@@ -143,7 +166,7 @@ pub fn resolve(
             .collect();
         fits.sort_by(|a, b| a.1.total_cmp(&b.1));
         if let [(k, best), (_, second), ..] = fits.as_slice() {
-            choice[j] = *k;
+            choice[j] = compose(*k);
             if *second < AMBIGUOUS_RATIO * best {
                 ambiguous[j] = Some((*best, *second));
             }
@@ -250,6 +273,17 @@ mod tests {
             })
             .collect();
         assert!(common.iter().all(|&k| k == common[0]), "{common:?}");
+        // The session's frame: of the four turns, the one whose world x axis is nearest the
+        // base's +x (Z's rotation here, 3 rad about x, keeps world x along base x).
+        let z_found = z * syms[common[0]].inverse();
+        let best = (0..4)
+            .map(|k| ((z * syms[k].inverse()).rotation * Vector3::x()).x)
+            .fold(f64::MIN, f64::max);
+        assert!(
+            ((z_found.rotation * Vector3::x()).x - best).abs() < 1e-9,
+            "turn {} chosen",
+            common[0]
+        );
     }
 
     /// A view whose robot pose puts its board a quarter turn from what it sees (halfway
