@@ -155,6 +155,24 @@ fn a_bench_session_without_markers_calibrates() {
     assert!(cal.calibration.refined.plane.is_some());
 }
 
+/// `b`'s camera is `a`'s within `sds` of `a`'s standard deviations (fu, fv, u0, v0).
+fn same_camera(
+    a: &robocal_stages::vocab::Calibration,
+    b: &robocal_stages::vocab::Calibration,
+    sds: f64,
+) {
+    let (ka, kb) = (a.camera().intrinsics, b.camera().intrinsics);
+    let sd = &a.refined.camera_sd;
+    for (name, x, y, s) in [
+        ("fu", ka.fu, kb.fu, sd[0]),
+        ("fv", ka.fv, kb.fv, sd[1]),
+        ("u0", ka.u0, kb.u0, sd[2]),
+        ("v0", ka.v0, kb.v0, sd[3]),
+    ] {
+        assert!((x - y).abs() < sds * s, "{name}: {x} against {y} (sd {s})");
+    }
+}
+
 /// The real rct session (a square 10 × 10 grid: four labellings, a real robot 6.5 mm off its
 /// images) read as if its board had no marker: every view labelled from the robot and used,
 /// and the same camera, X and Z (Z up to the grid's turn) as with the marker, within 0.25 of
@@ -182,16 +200,7 @@ fn the_real_rct_session_without_its_marker_calibrates_alike() {
         b.poses.iter().all(|p| p.rejected.is_none()),
         "every view used"
     );
-    let (ka, kb) = (a.camera().intrinsics, b.camera().intrinsics);
-    let sd = &a.refined.camera_sd;
-    for (name, x, y, s) in [
-        ("fu", ka.fu, kb.fu, sd[0]),
-        ("fv", ka.fv, kb.fv, sd[1]),
-        ("u0", ka.u0, kb.u0, sd[2]),
-        ("v0", ka.v0, kb.v0, sd[3]),
-    ] {
-        assert!((x - y).abs() < 0.25 * s, "{name}: {x} against {y} (sd {s})");
-    }
+    same_camera(a, b, 0.25);
     let ha = a.refined.hand_eye.as_ref().expect("X, Z");
     let hb = b.refined.hand_eye.as_ref().expect("X, Z");
     let max = |s: &[f64]| s.iter().fold(0.0f64, |m, x| m.max(*x));
@@ -250,14 +259,5 @@ fn the_real_rct_images_calibrate_as_a_bench_session_without_markers() {
         b.poses.iter().all(|p| p.rejected.is_none()),
         "every view used"
     );
-    let (ka, kb) = (a.camera().intrinsics, b.camera().intrinsics);
-    let sd = &a.refined.camera_sd;
-    for (name, x, y, s) in [
-        ("fu", ka.fu, kb.fu, sd[0]),
-        ("fv", ka.fv, kb.fv, sd[1]),
-        ("u0", ka.u0, kb.u0, sd[2]),
-        ("v0", ka.v0, kb.v0, sd[3]),
-    ] {
-        assert!((x - y).abs() < 0.25 * s, "{name}: {x} against {y} (sd {s})");
-    }
+    same_camera(a, b, 0.25);
 }

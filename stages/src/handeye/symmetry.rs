@@ -223,15 +223,11 @@ mod tests {
         )
     }
 
-    /// Exact poses of a square board, each view's labels turned by a random quarter: every
-    /// turn is found, relative to the first view's (to which the global choice is tied).
-    #[test]
-    fn each_views_turn_is_found_from_the_robot() {
-        let t = target(6, 6);
-        let syms = symmetries(&t);
+    /// X, Z, `n` robot poses T_B←H turning about three axes, and each view's exact T_C←W.
+    fn exact_cell(n: u32) -> (Iso3, Iso3, Vec<Iso3>, Vec<Iso3>) {
         let x = pose([0.1, -0.2, 1.5], [10.0, -20.0, 80.0]);
         let z = pose([3.0, 0.1, 0.0], [700.0, 50.0, 0.0]);
-        let robot: Vec<Iso3> = (0..8)
+        let robot: Vec<Iso3> = (0..n)
             .map(|i| {
                 let f = f64::from(i);
                 pose(
@@ -240,10 +236,20 @@ mod tests {
                 )
             })
             .collect();
-        let truth: Vec<Iso3> = robot
+        let cam = robot
             .iter()
             .map(|a| x.inverse() * a.inverse() * z)
             .collect();
+        (x, z, robot, cam)
+    }
+
+    /// Exact poses of a square board, each view's labels turned by a random quarter: every
+    /// turn is found, relative to the first view's (to which the global choice is tied).
+    #[test]
+    fn each_views_turn_is_found_from_the_robot() {
+        let t = target(6, 6);
+        let syms = symmetries(&t);
+        let (_, z, robot, truth) = exact_cell(8);
         let turns = [0, 3, 1, 2, 2, 0, 1, 3];
         // The detector's labels: view i's world turned by turns[i], B_i' = B_i·S⁻¹.
         let seen: Vec<Iso3> = truth
@@ -293,21 +299,7 @@ mod tests {
         let t = target(6, 8);
         let syms = symmetries(&t);
         let centre = Point3::new(35.0, 25.0, 0.0);
-        let x = pose([0.1, -0.2, 1.5], [10.0, -20.0, 80.0]);
-        let z = pose([3.0, 0.1, 0.0], [700.0, 50.0, 0.0]);
-        let mut robot: Vec<Iso3> = (0..7)
-            .map(|i| {
-                let f = f64::from(i);
-                pose(
-                    [3.1 + 0.1 * f.sin(), 0.2 * f.cos(), 0.3 * (0.7 * f).sin()],
-                    [600.0 + 20.0 * f, 40.0 * f.sin(), 300.0 + 10.0 * f.cos()],
-                )
-            })
-            .collect();
-        let seen: Vec<Iso3> = robot
-            .iter()
-            .map(|a| x.inverse() * a.inverse() * z)
-            .collect();
+        let (x, z, mut robot, seen) = exact_cell(7);
         // The quarter turn about the board's centre; view 4's robot sees the board turned so.
         let c = centre.coords;
         let quarter = Translation3::from(c)
