@@ -481,7 +481,8 @@ impl Stage for HandEye {
         let centre = board_centre(target);
         let camera = &i.camera.camera;
         if target.markers.is_some() {
-            let mut out = solve(
+            // `solve` relabels nothing: markers fix the labels.
+            let hand_eye = solve(
                 camera,
                 i.camera.rms_px,
                 views,
@@ -490,8 +491,7 @@ impl Stage for HandEye {
                 centre,
                 params,
             )?;
-            out.relabel = vec![Iso3::identity(); views.len()];
-            return Ok(Outputs { hand_eye: out });
+            return Ok(Outputs { hand_eye });
         }
         // No markers: each view's labelling from the robot (symmetry.rs); the views whose
         // labellings fit alike are left out, named.
